@@ -1,0 +1,6 @@
+add_executable(ngpmpc main.cpp render_command.cpp gt_esdf_command.cpp eval_esdf_command.cpp)
+target_link_libraries(ngpmpc PRIVATE ngpmpc_sim ngpmpc_common TBB::tbb)
+if(TARGET CLI11::CLI11)
+  target_link_libraries(ngpmpc PRIVATE CLI11::CLI11)
+endif()
+ngpmpc_target_defaults(ngpmpc)

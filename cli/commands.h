@@ -1,0 +1,17 @@
+#pragma once
+// Subcommands of the `ngpmpc` program. Each registers itself on the app and runs when chosen;
+// a command reports bad input by throwing std::runtime_error with a one-line reason.
+
+#include <CLI/CLI.hpp>
+#include <functional>
+
+namespace ngpmpc::cli {
+
+using Runner = std::function<void()>;
+
+/// Adds the subcommand and returns the function to run if it is selected.
+Runner addRenderCommand(CLI::App& app);
+Runner addGtEsdfCommand(CLI::App& app);
+Runner addEvalEsdfCommand(CLI::App& app);
+
+}  // namespace ngpmpc::cli

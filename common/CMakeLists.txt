@@ -1,0 +1,16 @@
+add_library(ngpmpc_common STATIC
+  src/camera.cpp
+  src/dense_grid.cpp
+  src/esdf_vdb.cpp
+  src/progress.cpp
+  src/transforms_json.cpp)
+target_include_directories(ngpmpc_common PUBLIC include)
+target_link_libraries(ngpmpc_common PUBLIC Eigen3::Eigen nlohmann_json::nlohmann_json
+                                     PRIVATE OpenVDB::openvdb)
+ngpmpc_target_defaults(ngpmpc_common)
+
+if(NGPMPC_BUILD_TESTS)
+  ngpmpc_add_test(NAME common_test LABELS unit
+    SOURCES test/dense_grid_test.cpp test/camera_test.cpp test/transforms_json_test.cpp
+    LIBS ngpmpc_common)
+endif()

@@ -1,0 +1,27 @@
+add_library(ngpmpc_sim STATIC
+  src/embree_device.cpp
+  src/ground_truth.cpp
+  src/mesh_shape.cpp
+  src/metrics.cpp
+  src/plots.cpp
+  src/profile.cpp
+  src/renderer.cpp
+  src/scan_render.cpp
+  src/scene.cpp
+  src/shapes.cpp
+  src/texture.cpp
+  src/trajectory.cpp
+  src/winding_number.cpp)
+target_include_directories(ngpmpc_sim PUBLIC include)
+target_link_libraries(ngpmpc_sim
+  PUBLIC ngpmpc_common Eigen3::Eigen nlohmann_json::nlohmann_json embree opencv_core
+  PRIVATE TBB::tbb assimp::assimp opencv_imgproc opencv_imgcodecs)
+ngpmpc_target_defaults(ngpmpc_sim)
+
+if(NGPMPC_BUILD_TESTS)
+  ngpmpc_add_test(NAME sim_test LABELS unit
+    SOURCES test/shapes_test.cpp test/scene_test.cpp test/mesh_shape_test.cpp
+            test/ground_truth_test.cpp test/renderer_test.cpp test/metrics_test.cpp
+            test/texture_test.cpp
+    LIBS ngpmpc_sim TBB::tbb opencv_imgcodecs)
+endif()

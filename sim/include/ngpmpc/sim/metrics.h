@@ -1,0 +1,43 @@
+#pragma once
+// The Table I accuracy metrics of spec/scene-format.md, computed exactly as defined there.
+
+#include <nlohmann/json.hpp>
+#include <vector>
+
+#include "ngpmpc/common/dense_grid.h"
+#include "ngpmpc/sim/scene.h"
+
+namespace ngpmpc::sim {
+
+/// The 300 x 250 x 90 cell-centre grid over the scene's workspace box.
+GridSpec metricGrid(const Scene& scene);
+
+struct AccuracyPoint {
+  double threshold_cm;
+  double share;  ///< fraction in [0, 1] of the points with |g| <= 5 cm whose error < threshold
+};
+
+struct EsdfMetrics {
+  int64_t points = 0;                 ///< samples of the metric grid
+  int64_t occupied_points = 0;        ///< with g < 0
+  int64_t near_surface_points = 0;    ///< with |g| <= 5 cm (the L1 population)
+  int64_t uncovered_points = 0;       ///< outside the predicted grid (p = +inf)
+  int64_t uncovered_near_surface = 0;
+  double collision_pct = 0;
+  double misclassification_pct = 0;
+  /// +inf when a near-surface point is outside the prediction (p = +inf there).
+  double mean_l1_cm = 0, max_l1_cm = 0;
+  /// The same over the near-surface points that the prediction covers.
+  double mean_l1_cm_covered = 0, max_l1_cm_covered = 0;
+  std::vector<AccuracyPoint> accuracy_curve;
+  double seconds = 0;
+
+  /// JSON with the spec's metric names; infinite values are written as null.
+  nlohmann::json toJson() const;
+};
+
+/// Compares a prediction with ground truth sampled on `metricGrid` (`truth` must be on that
+/// grid). The prediction is read by trilinear interpolation; outside its grid p = +inf.
+EsdfMetrics computeEsdfMetrics(const DenseGrid& truth, const DenseGrid& prediction);
+
+}  // namespace ngpmpc::sim

@@ -1,0 +1,56 @@
+#pragma once
+// Renders a synthetic scan of a scene to a folder in instant-ngp / nerfstudio form: the
+// `ngpmpc render` command. Everything is reproducible from the seed, whatever the thread count.
+
+#include <filesystem>
+#include <string>
+
+#include "ngpmpc/common/camera.h"
+#include "ngpmpc/sim/renderer.h"
+#include "ngpmpc/sim/scene.h"
+
+namespace ngpmpc {
+class Progress;
+}
+
+namespace ngpmpc::sim {
+
+enum class ScanProfile {
+  kClean,      ///< exact poses, noiseless PNG images
+  kRealistic,  ///< poses with forward-kinematics and hand-eye errors; noisy, blurred, JPEG images
+};
+
+struct ScanRenderOptions {
+  ScanProfile profile = ScanProfile::kClean;
+  std::string trajectory = "wrist";  ///< "wrist" or "orbit"
+  int views = 120;
+  CameraIntrinsics camera = CameraIntrinsics::fromFov(640, 480, 65.0);
+  bool write_depth = false;       ///< depth/NNNN.png, uint16 millimetres (0 = no surface)
+  bool write_true_poses = false;  ///< transforms_true.json with the exact poses
+  uint32_t seed = 1;
+  RenderOptions render;
+  // Realistic-profile magnitudes (1 sigma unless stated).
+  double hand_eye_translation_m = 0.0015;  ///< constant over the scan (magnitude)
+  double hand_eye_rotation_deg = 0.15;     ///< constant over the scan (magnitude)
+  double fk_translation_m = 0.0008;        ///< per frame, per axis
+  double fk_rotation_deg = 0.08;           ///< per frame, per axis
+  int jpeg_quality = 90;
+};
+
+struct ScanRenderSummary {
+  int frames = 0;
+  double seconds = 0;
+  double rays_per_second = 0;
+  double mean_translation_error_m = 0;  ///< of the written poses against the true ones
+  double mean_rotation_error_deg = 0;
+};
+
+/// Writes `out_dir`/transforms.json, images/ and on request depth/ and transforms_true.json.
+/// Throws std::runtime_error on invalid options or an unwritable folder.
+ScanRenderSummary renderScan(const Scene& scene, const ScanRenderOptions& options,
+                             const std::filesystem::path& out_dir, Progress* progress = nullptr);
+
+/// Linear [0, 1] RGB float image to 8-bit sRGB in OpenCV's BGR order.
+cv::Mat linearToSrgb8(const cv::Mat& rgb_linear);
+
+}  // namespace ngpmpc::sim

@@ -1,0 +1,44 @@
+#pragma once
+// Generalized winding number of a triangle soup (Jacobson et al. 2013), evaluated fast with a
+// bounding-volume hierarchy and the far-field dipole approximation (Barill et al. 2018).
+//
+// Written here because none of the project's libraries offers it: Embree and OpenVDB answer
+// distance and ray queries, but their inside tests are ray parity or flood fills, which a
+// scanned mesh with a few open or non-manifold edges defeats. The winding number degrades
+// gracefully: it is near 1 inside and near 0 outside even with small holes.
+
+#include <Eigen/Core>
+#include <vector>
+
+#include "ngpmpc/sim/shape.h"
+
+namespace ngpmpc::sim {
+
+class WindingNumber {
+ public:
+  /// `beta` is the far-field ratio: a cluster is approximated once the query is farther than
+  /// beta times its radius from its centre (2 keeps the error well below the 0.5 threshold).
+  explicit WindingNumber(const TriangleMesh& mesh, double beta = 2.0);
+  /// Winding number at p: about 1 inside an outward-oriented closed surface, 0 outside.
+  double operator()(const Eigen::Vector3d& p) const;
+  /// The exact sum over every triangle (the slow reference the fast version is tested against).
+  double exact(const Eigen::Vector3d& p) const;
+
+ private:
+  struct Node {
+    Eigen::Vector3d centre, area_normal;  // area-weighted centroid and sum of area vectors
+    double radius = 0;
+    int first = 0, count = 0;  // leaf triangle range, or
+    int left = -1, right = -1;  // children
+  };
+  int build(int first, int count);
+  double solidAngle(int tri, const Eigen::Vector3d& p) const;
+  double evaluate(int node, const Eigen::Vector3d& p) const;
+
+  std::vector<Eigen::Vector3d> v0_, v1_, v2_;
+  std::vector<int> order_;
+  std::vector<Node> nodes_;
+  double beta_;
+};
+
+}  // namespace ngpmpc::sim

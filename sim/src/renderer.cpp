@@ -1,0 +1,210 @@
+#include "ngpmpc/sim/renderer.h"
+
+#include <tbb/parallel_for.h>
+
+#include <cmath>
+#include <limits>
+
+#include "ngpmpc/sim/embree_device.h"
+#include "ngpmpc/sim/shapes.h"
+
+namespace ngpmpc::sim {
+namespace {
+
+using Eigen::Vector3d;
+
+// The room around the table: a floor below the table and four walls, far enough that the
+// arm's views over the workspace see them only as background.
+constexpr double kFloorBelowTableM = 0.76;
+constexpr double kRoomHalfExtentM = 2.0;
+constexpr double kRoomHeightM = 2.6;
+
+TriangleMesh quad(const Eigen::Vector3f& a, const Eigen::Vector3f& b, const Eigen::Vector3f& c,
+                  const Eigen::Vector3f& d) {
+  TriangleMesh m;
+  m.addTriangle(a, b, c);
+  m.addTriangle(a, c, d);
+  return m;
+}
+
+}  // namespace
+
+Renderer::Renderer(const Scene& scene, const RenderOptions& options)
+    : options_(options), light_dir_(options.light_direction.normalized()) {
+  scene_ = rtcNewScene(embreeDevice());
+  rtcSetSceneFlags(scene_, RTC_SCENE_FLAG_ROBUST);
+  // Table.
+  const Eigen::AlignedBox3d tb = scene.table.box();
+  Eigen::Isometry3d T_table = Eigen::Isometry3d::Identity();
+  T_table.translation() = Vector3d(tb.center().x(), tb.center().y(), tb.min().z());
+  addSurface(BoxShape(tb.sizes()).tessellate(4), T_table, -1, scene.table.material);
+  // Objects.
+  for (size_t i = 0; i < scene.objects.size(); ++i) {
+    const SceneObject& o = scene.objects[i];
+    addSurface(o.shape->tessellate(options.segments), o.T_base_object, int(i), o.material);
+  }
+  // Room.
+  if (scene.walls) {
+    const float zf = float(scene.table.top_z - kFloorBelowTableM);
+    const float zc = zf + float(kRoomHeightM);
+    const float cx = float(scene.table.center.x()), cy = float(scene.table.center.y());
+    const float h = float(kRoomHalfExtentM);
+    using V = Eigen::Vector3f;
+    const V p00(cx - h, cy - h, zf), p10(cx + h, cy - h, zf), p11(cx + h, cy + h, zf),
+        p01(cx - h, cy + h, zf);
+    const V up(0, 0, zc - zf);
+    const uint32_t s = scene.environment_seed;
+    Material floor{TextureKind::kChecker, {0.45, 0.45, 0.42}, {0.3, 0.3, 0.28}, s};
+    addSurface(quad(p00, p10, p11, p01), Eigen::Isometry3d::Identity(), -2, floor, 0.1);
+    const V corners[4] = {p00, p10, p11, p01};
+    for (int w = 0; w < 4; ++w) {
+      const V a = corners[w], b = corners[(w + 1) % 4];
+      Material wall{w % 2 ? TextureKind::kNoise : TextureKind::kStripes,
+                    Vector3d(0.55 + 0.1 * w, 0.6 - 0.05 * w, 0.5 + 0.07 * (3 - w)),
+                    Vector3d(0.25, 0.3 - 0.03 * w, 0.35), s + uint32_t(w) + 1};
+      // Room textures are evaluated at a coarser scale so that their detail reads at distance.
+      addSurface(quad(a, b, b + up, a + up), Eigen::Isometry3d::Identity(), -2, wall, 0.1);
+    }
+    background_ = Vector3d(0.8, 0.82, 0.85);
+  } else {
+    background_ = Vector3d(0.05, 0.05, 0.06);
+  }
+  rtcCommitScene(scene_);
+  checkEmbree("Renderer scene build");
+}
+
+Renderer::~Renderer() {
+  if (scene_) rtcReleaseScene(scene_);
+}
+
+void Renderer::addSurface(const TriangleMesh& mesh, const Eigen::Isometry3d& T_base_local,
+                          int object, const Material& material, double texture_scale) {
+  RTCGeometry geom = rtcNewGeometry(embreeDevice(), RTC_GEOMETRY_TYPE_TRIANGLE);
+  auto* vb = static_cast<float*>(rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0,
+                                                         RTC_FORMAT_FLOAT3, 3 * sizeof(float),
+                                                         mesh.vertices.size()));
+  auto* ib = static_cast<unsigned*>(rtcSetNewGeometryBuffer(
+      geom, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, 3 * sizeof(unsigned), mesh.triangles.size()));
+  for (size_t v = 0; v < mesh.vertices.size(); ++v) {
+    const Vector3d p = T_base_local * mesh.vertices[v].cast<double>();
+    for (int a = 0; a < 3; ++a) vb[3 * v + a] = float(p[a]);
+  }
+  for (size_t t = 0; t < mesh.triangles.size(); ++t)
+    for (int a = 0; a < 3; ++a) ib[3 * t + a] = unsigned(mesh.triangles[t][a]);
+  rtcCommitGeometry(geom);
+  const unsigned id = rtcAttachGeometry(scene_, geom);
+  rtcReleaseGeometry(geom);
+  if (id != surfaces_.size()) throw std::logic_error("Embree geometry ids must be dense");
+  Surface s{object, material, T_base_local.inverse(), texture_scale};
+  surfaces_.push_back(s);
+  triangles_ += mesh.triangles.size();
+}
+
+RayHit Renderer::castWithGeom(const Vector3d& origin, const Vector3d& direction,
+                              unsigned* geom) const {
+  const Vector3d d = direction.normalized();
+  RTCIntersectContext context;
+  rtcInitIntersectContext(&context);
+  RTCRayHit rh;
+  rh.ray.org_x = float(origin.x());
+  rh.ray.org_y = float(origin.y());
+  rh.ray.org_z = float(origin.z());
+  rh.ray.dir_x = float(d.x());
+  rh.ray.dir_y = float(d.y());
+  rh.ray.dir_z = float(d.z());
+  rh.ray.tnear = 0.f;
+  rh.ray.tfar = std::numeric_limits<float>::infinity();
+  rh.ray.mask = 0xFFFFFFFF;
+  rh.ray.flags = 0;
+  rh.ray.time = 0.f;
+  rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+  rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+  rtcIntersect1(scene_, &context, &rh);
+  RayHit hit;
+  *geom = rh.hit.geomID;
+  if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID) return hit;
+  hit.hit = true;
+  hit.distance_m = rh.ray.tfar;
+  hit.object = surfaces_[rh.hit.geomID].object;
+  hit.point = origin + hit.distance_m * d;
+  Vector3d n(rh.hit.Ng_x, rh.hit.Ng_y, rh.hit.Ng_z);
+  n.normalize();
+  if (n.dot(d) > 0) n = -n;
+  hit.normal = n;
+  return hit;
+}
+
+RayHit Renderer::cast(const Vector3d& origin, const Vector3d& direction) const {
+  unsigned geom;
+  return castWithGeom(origin, direction, &geom);
+}
+
+Vector3d Renderer::shade(const RayHit& hit, unsigned geom) const {
+  if (!hit.hit) return background_;
+  const Surface& s = surfaces_[geom];
+  const Vector3d rho = albedo(s.material, s.texture_scale * (s.T_local_base * hit.point));
+  double direct = std::max(0.0, hit.normal.dot(light_dir_));
+  if (direct > 0 && options_.shadows) {
+    RTCIntersectContext context;
+    rtcInitIntersectContext(&context);
+    RTCRay ray;
+    const Vector3d o = hit.point + 2e-5 * hit.normal;
+    ray.org_x = float(o.x());
+    ray.org_y = float(o.y());
+    ray.org_z = float(o.z());
+    ray.dir_x = float(light_dir_.x());
+    ray.dir_y = float(light_dir_.y());
+    ray.dir_z = float(light_dir_.z());
+    ray.tnear = 1e-5f;
+    ray.tfar = std::numeric_limits<float>::infinity();
+    ray.mask = 0xFFFFFFFF;
+    ray.flags = 0;
+    ray.time = 0.f;
+    rtcOccluded1(scene_, &context, &ray);
+    if (ray.tfar < 0) direct = 0;  // occluded
+  }
+  // Ambient from a bright sky above and a dimmer room below.
+  const double ambient = options_.ambient * (0.7 + 0.3 * hit.normal.z());
+  return rho * (ambient + options_.light_intensity * direct);
+}
+
+RenderedView Renderer::render(const CameraIntrinsics& camera, const Eigen::Isometry3d& T) const {
+  RenderedView view;
+  view.rgb.create(camera.height, camera.width, CV_32FC3);
+  view.depth_m.create(camera.height, camera.width, CV_32F);
+  view.object_id.create(camera.height, camera.width, CV_32S);
+  const int n = std::max(1, int(std::lround(std::sqrt(double(options_.samples_per_pixel)))));
+  const Vector3d origin = T.translation();
+  const Vector3d axis = T.linear().col(2);
+  tbb::parallel_for(tbb::blocked_range<int>(0, camera.height), [&](const tbb::blocked_range<int>& r) {
+    for (int v = r.begin(); v < r.end(); ++v) {
+      auto* rgb = view.rgb.ptr<cv::Vec3f>(v);
+      auto* depth = view.depth_m.ptr<float>(v);
+      auto* id = view.object_id.ptr<int>(v);
+      for (int u = 0; u < camera.width; ++u) {
+        unsigned geom;
+        const Vector3d d_centre = T.linear() * camera.ray({u + 0.5, v + 0.5});
+        const RayHit centre = castWithGeom(origin, d_centre, &geom);
+        depth[u] = centre.hit ? float(centre.distance_m * d_centre.dot(axis)) : 0.f;
+        id[u] = centre.object;
+        Vector3d colour = Vector3d::Zero();
+        if (n == 1) {
+          colour = shade(centre, geom);
+        } else {
+          for (int a = 0; a < n; ++a)
+            for (int b = 0; b < n; ++b) {
+              const Eigen::Vector2d px(u + (a + 0.5) / n, v + (b + 0.5) / n);
+              const Vector3d d = T.linear() * camera.ray(px);
+              const RayHit h = castWithGeom(origin, d, &geom);
+              colour += shade(h, geom);
+            }
+          colour /= double(n * n);
+        }
+        rgb[u] = cv::Vec3f(float(colour.x()), float(colour.y()), float(colour.z()));
+      }
+    }
+  });
+  return view;
+}
+
+}  // namespace ngpmpc::sim
