@@ -30,6 +30,12 @@ find_package(Threads REQUIRED)
 # Warnings-as-errors and the sanitizer apply to the project's own targets only.
 function(ngpmpc_target_defaults target)
   target_compile_options(${target} PRIVATE -Wall -Wextra -Werror)
+  # GCC 12 reports false "may be used uninitialized" warnings inside its own AVX-512 intrinsic
+  # headers when Eigen is vectorised with -march=native (GCC bug 105593); the flag silences
+  # only that diagnostic.
+  if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+    target_compile_options(${target} PRIVATE -Wno-maybe-uninitialized)
+  endif()
   if(NGPMPC_NATIVE)
     target_compile_options(${target} PRIVATE -march=native)
   endif()

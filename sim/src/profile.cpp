@@ -12,7 +12,11 @@ void TriangleMesh::append(const TriangleMesh& other) {
 
 void TriangleMesh::addTriangle(const Eigen::Vector3f& a, const Eigen::Vector3f& b,
                                const Eigen::Vector3f& c) {
-  if ((b - a).cross(c - a).squaredNorm() < 1e-24f) return;  // degenerate (on the axis)
+  // Skip degenerate triangles (two corners on the axis of revolution). The test is relative,
+  // since fused multiply-adds leave a tiny non-zero cross product of two equal edges.
+  if (a == b || b == c || a == c) return;
+  const float ab2 = (b - a).squaredNorm(), ac2 = (c - a).squaredNorm();
+  if ((b - a).cross(c - a).squaredNorm() <= 1e-10f * ab2 * ac2) return;
   const int n = int(vertices.size());
   vertices.push_back(a);
   vertices.push_back(b);
@@ -53,7 +57,8 @@ double ProfileElement::distance(const Eigen::Vector2d& q) const {
   const Eigen::Vector2d d = q - centre;
   const double r = d.norm();
   const double angle = std::atan2(d.y(), d.x());
-  if (r > 0 && angle >= angle0 && angle <= angle1) return std::abs(r - radius);
+  if (r > 0 && angle >= std::min(angle0, angle1) && angle <= std::max(angle0, angle1))
+    return std::abs(r - radius);
   return std::min((q - a).norm(), (q - b).norm());
 }
 

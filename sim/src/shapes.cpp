@@ -112,10 +112,10 @@ RevolvedShape RevolvedShape::bowl(double r, double h, double w) {
     // The inner sphere reaches below the rim: the rim is an annulus and the inside is hollow.
     const double a_in = std::asin(std::clamp((h - r) / ri, -1.0, 1.0));
     const double rho_in = std::sqrt(std::max(0.0, ri * ri - (h - r) * (h - r)));
-    s.profile_.add(ProfileElement::segment({rho_in, h}, {rho_out, h}));
-    s.profile_.add(ProfileElement::arc({0, r}, ri, -M_PI / 2, a_in));
+    s.profile_.add(ProfileElement::segment({rho_out, h}, {rho_in, h}));
+    s.profile_.add(ProfileElement::arc({0, r}, ri, a_in, -M_PI / 2));
   } else {
-    s.profile_.add(ProfileElement::segment({0, h}, {rho_out, h}));
+    s.profile_.add(ProfileElement::segment({rho_out, h}, {0, h}));
   }
   return s;
 }
@@ -245,14 +245,17 @@ TriangleMesh MugShape::tessellate(int segments) const {
     const double u0 = -M_PI / 2 + M_PI * i / major, u1 = -M_PI / 2 + M_PI * (i + 1) / major;
     for (int j = 0; j < minor; ++j) {
       const double v0 = 2 * M_PI * j / minor, v1 = 2 * M_PI * (j + 1) / minor;
-      m.addTriangle(torus(u0, v0), torus(u1, v0), torus(u1, v1));
-      m.addTriangle(torus(u0, v0), torus(u1, v1), torus(u0, v1));
+      m.addTriangle(torus(u0, v0), torus(u1, v1), torus(u1, v0));  // wound outwards
+      m.addTriangle(torus(u0, v0), torus(u0, v1), torus(u1, v1));
     }
   }
-  for (double u : {-M_PI / 2, M_PI / 2}) {  // the cut discs
+  for (double u : {-M_PI / 2, M_PI / 2}) {  // the cut discs, facing -x
     const Vector3f centre(float(c.x()), 0.0f, float(c.z() + handle_R_ * std::sin(u)));
-    for (int j = 0; j < minor; ++j)
-      m.addTriangle(centre, torus(u, 2 * M_PI * j / minor), torus(u, 2 * M_PI * (j + 1) / minor));
+    for (int j = 0; j < minor; ++j) {
+      const Vector3f a = torus(u, 2 * M_PI * j / minor), b = torus(u, 2 * M_PI * (j + 1) / minor);
+      if (u < 0) m.addTriangle(centre, b, a);
+      else m.addTriangle(centre, a, b);
+    }
   }
   return m;
 }

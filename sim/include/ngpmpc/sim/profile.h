@@ -17,7 +17,7 @@ struct ProfileElement {
   Eigen::Vector2d a, b;  ///< segment end points (rho, z)
   Eigen::Vector2d centre;
   double radius = 0.0;
-  double angle0 = 0.0, angle1 = 0.0;  ///< arc from angle0 to angle1 (radians, in [-pi, pi])
+  double angle0 = 0.0, angle1 = 0.0;  ///< arc from angle0 to angle1 (radians, in [-pi, pi]; either order)
   bool base = false;  ///< part of the base face on z = 0 (ignored inside with open_base)
 
   static ProfileElement segment(const Eigen::Vector2d& a, const Eigen::Vector2d& b,
@@ -28,6 +28,8 @@ struct ProfileElement {
   Eigen::Vector2d pointAt(double t) const;  ///< t in [0, 1] along the element
 };
 
+/// Elements form one chain with the solid on its left (counterclockwise in the (rho, z) plane),
+/// so that the revolved triangles face outwards.
 class Profile {
  public:
   void add(const ProfileElement& e) { elements_.push_back(e); }

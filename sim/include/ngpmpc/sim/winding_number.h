@@ -17,8 +17,10 @@ namespace ngpmpc::sim {
 class WindingNumber {
  public:
   /// `beta` is the far-field ratio: a cluster is approximated once the query is farther than
-  /// beta times its radius from its centre (2 keeps the error well below the 0.5 threshold).
-  explicit WindingNumber(const TriangleMesh& mesh, double beta = 2.0);
+  /// beta times its radius from its centre. Measured on the YCB mustard bottle (16 k triangles,
+  /// 300 points around it): largest error 0.059 at beta 2, 0.020 at 3, 0.010 at 4, for 0.45,
+  /// 1.1 and 2.1 us a query. 4 keeps the inside test far from its 0.5 threshold.
+  explicit WindingNumber(const TriangleMesh& mesh, double beta = 4.0);
   /// Winding number at p: about 1 inside an outward-oriented closed surface, 0 outside.
   double operator()(const Eigen::Vector3d& p) const;
   /// The exact sum over every triangle (the slow reference the fast version is tested against).

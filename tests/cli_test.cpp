@@ -1,0 +1,128 @@
+// The ngpmpc command line as a user runs it: render, gt-esdf and eval-esdf on a bundled scene,
+// and one-line errors with a non-zero exit on bad input.
+
+#include <gtest/gtest.h>
+
+#include <array>
+#include <cstdio>
+#include <fstream>
+#include <nlohmann/json.hpp>
+
+#include "ngpmpc/common/esdf_vdb.h"
+
+namespace {
+
+struct Result {
+  int status;
+  std::string output;
+};
+
+Result run(const std::string& args) {
+  const std::string cmd = std::string(NGPMPC_CLI) + " --quiet " + args + " 2>&1";
+  FILE* pipe = popen(cmd.c_str(), "r");
+  Result r{-1, ""};
+  if (!pipe) return r;
+  std::array<char, 4096> buf;
+  while (size_t n = fread(buf.data(), 1, buf.size(), pipe)) r.output.append(buf.data(), n);
+  const int status = pclose(pipe);
+  r.status = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  return r;
+}
+
+const std::string kScenes = std::string(NGPMPC_SOURCE_DIR) + "/sim/scenes/";
+const std::filesystem::path kOut = std::filesystem::temp_directory_path() / "ngpmpc_cli_test";
+
+nlohmann::json readJson(const std::filesystem::path& p) {
+  std::ifstream in(p);
+  return nlohmann::json::parse(in);
+}
+
+TEST(Cli, RenderWritesAnInstantNgpDataset) {
+  std::filesystem::remove_all(kOut / "render");
+  const Result r = run("render " + kScenes + "tabletop-1.json --out " + (kOut / "render").string() +
+                       " --views 3 --width 64 --height 48 --depth --profile realistic --true-poses");
+  ASSERT_EQ(r.status, 0) << r.output;
+  EXPECT_NE(r.output.find("rendered 3 views"), std::string::npos) << r.output;
+  const nlohmann::json t = readJson(kOut / "render" / "transforms.json");
+  ASSERT_EQ(t["frames"].size(), 3u);
+  EXPECT_EQ(t["w"], 64);
+  EXPECT_EQ(t["ngpmpc"]["units"], "metres");
+  for (const auto& f : t["frames"]) {
+    EXPECT_TRUE(std::filesystem::exists(kOut / "render" / f["file_path"].get<std::string>()));
+    EXPECT_TRUE(std::filesystem::exists(kOut / "render" / f["depth_file_path"].get<std::string>()));
+  }
+  EXPECT_TRUE(std::filesystem::exists(kOut / "render" / "transforms_true.json"));
+}
+
+TEST(Cli, GroundTruthScoresZeroAgainstItselfAndPlots) {
+  std::filesystem::create_directories(kOut);
+  const auto vdb = kOut / "gt2.vdb";
+  Result r = run("gt-esdf " + kScenes + "tabletop-2.json --out " + vdb.string() + " --dense " +
+                 (kOut / "gt2.esdf").string());
+  ASSERT_EQ(r.status, 0) << r.output;
+  const ngpmpc::DenseGrid g = ngpmpc::readEsdf(vdb);
+  EXPECT_EQ(g.spec().dims, Eigen::Vector3i(300, 250, 90));
+  EXPECT_EQ(ngpmpc::readEsdf(kOut / "gt2.esdf").values(), g.values());
+  std::filesystem::remove_all(kOut / "plots");
+  r = run("eval-esdf " + kScenes + "tabletop-2.json " + vdb.string() + " --json " +
+          (kOut / "e2.json").string() + " --plots " + (kOut / "plots").string());
+  ASSERT_EQ(r.status, 0) << r.output;
+  const nlohmann::json m = readJson(kOut / "e2.json");
+  EXPECT_EQ(m["collision_pct"], 0.0);
+  EXPECT_EQ(m["misclassification_pct"], 0.0);
+  EXPECT_EQ(m["mean_l1_cm"], 0.0);
+  EXPECT_EQ(m["max_l1_cm"], 0.0);
+  EXPECT_EQ(m["points"], 6750000);
+  EXPECT_EQ(m["accuracy_curve"].size(), 50u);
+  EXPECT_TRUE(std::filesystem::exists(kOut / "plots" / "accuracy_curve.png"));
+  EXPECT_TRUE(std::filesystem::exists(kOut / "plots" / "sdf_slice.png"));
+}
+
+TEST(Cli, UniformVoxelGridWithPadding) {
+  const auto vdb = kOut / "gt3_1cm.vdb";
+  const Result r = run("gt-esdf " + kScenes + "tabletop-3.json --out " + vdb.string() +
+                       " --voxel 0.01 --padding 0.05");
+  ASSERT_EQ(r.status, 0) << r.output;
+  const ngpmpc::DenseGrid g = ngpmpc::readEsdf(vdb);
+  EXPECT_EQ(g.spec().dims, Eigen::Vector3i(85, 70, 33));
+  EXPECT_NEAR(g.spec().voxel_size_m.x(), 0.01, 1e-12);
+}
+
+TEST(Cli, BadInputFailsWithOneLineReason) {
+  std::filesystem::create_directories(kOut);
+  Result r = run("gt-esdf /nonexistent/scene.json --out x.vdb");
+  EXPECT_NE(r.status, 0);
+  EXPECT_NE(r.output.find("/nonexistent/scene.json"), std::string::npos) << r.output;
+
+  std::ofstream(kOut / "wrong_format.json") << R"({"format": "other/1"})";
+  r = run("gt-esdf " + (kOut / "wrong_format.json").string() + " --out " + (kOut / "x.vdb").string());
+  EXPECT_EQ(r.status, 1);
+  EXPECT_NE(r.output.find("error: "), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("format: must be \"ngpmpc-scene/1\""), std::string::npos) << r.output;
+  EXPECT_FALSE(std::filesystem::exists(kOut / "x.vdb"));
+
+  std::ofstream(kOut / "junk.vdb") << "junk";
+  r = run("eval-esdf " + kScenes + "tabletop-1.json " + (kOut / "junk.vdb").string() + " --json " +
+          (kOut / "junk.json").string());
+  EXPECT_EQ(r.status, 1);
+  EXPECT_NE(r.output.find("junk.vdb"), std::string::npos) << r.output;
+
+  r = run("render " + kScenes + "tabletop-1.json --out " + (kOut / "r").string() + " --views 0");
+  EXPECT_NE(r.status, 0);
+  EXPECT_NE(r.output.find("--views"), std::string::npos) << r.output;
+
+  r = run("render " + kScenes + "tabletop-1.json --out " + (kOut / "r").string() +
+          " --distortion 0.1,abc,0,0");
+  EXPECT_EQ(r.status, 1);
+  EXPECT_NE(r.output.find("--distortion: \"abc\" is not a number"), std::string::npos) << r.output;
+}
+
+TEST(Cli, EveryCommandHasHelp) {
+  for (const char* cmd : {"", "render", "gt-esdf", "eval-esdf"}) {
+    const Result r = run(std::string(cmd) + " --help");
+    EXPECT_EQ(r.status, 0) << cmd;
+    EXPECT_NE(r.output.find("Usage"), std::string::npos) << cmd << r.output;
+  }
+}
+
+}  // namespace
