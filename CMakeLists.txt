@@ -40,8 +40,10 @@ function(ngpmpc_target_defaults target)
     target_compile_options(${target} PRIVATE -march=native)
   endif()
   if(NGPMPC_SANITIZE)
+    # With the sanitizers GCC 12 turns the same intrinsic-header false positive into
+    # -Wuninitialized; the Release build keeps that warning on.
     target_compile_options(${target} PRIVATE -fsanitize=address,undefined -fno-omit-frame-pointer
-                                             -fno-sanitize-recover=undefined)
+                                             -fno-sanitize-recover=undefined -Wno-uninitialized)
     target_link_options(${target} PRIVATE -fsanitize=address,undefined)
   endif()
 endfunction()

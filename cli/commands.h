@@ -13,5 +13,6 @@ using Runner = std::function<void()>;
 Runner addRenderCommand(CLI::App& app);
 Runner addGtEsdfCommand(CLI::App& app);
 Runner addEvalEsdfCommand(CLI::App& app);
+Runner addDemoCommand(CLI::App& app);
 
 }  // namespace ngpmpc::cli

@@ -12,13 +12,18 @@
 namespace ngpmpc::cli {
 
 Runner addEvalEsdfCommand(CLI::App& app) {
-  auto* cmd = app.add_subcommand("eval-esdf", "Table I accuracy metrics of an ESDF against ground truth");
+  auto* cmd =
+      app.add_subcommand("eval-esdf", "Table I accuracy metrics of an ESDF against ground truth");
   struct Args {
     std::string scene, esdf, json, plots;
   };
   auto a = std::make_shared<Args>();
-  cmd->add_option("scene", a->scene, "scene file (ngpmpc-scene/1)")->required()->check(CLI::ExistingFile);
-  cmd->add_option("esdf", a->esdf, "predicted ESDF (.vdb or .esdf)")->required()->check(CLI::ExistingFile);
+  cmd->add_option("scene", a->scene, "scene file (ngpmpc-scene/1)")
+      ->required()
+      ->check(CLI::ExistingFile);
+  cmd->add_option("esdf", a->esdf, "predicted ESDF (.vdb or .esdf)")
+      ->required()
+      ->check(CLI::ExistingFile);
   cmd->add_option("--json", a->json, "write the metrics here")->required();
   cmd->add_option("--plots", a->plots, "folder for accuracy_curve.png and sdf_slice.png");
   return [a] {
@@ -46,7 +51,8 @@ Runner addEvalEsdfCommand(CLI::App& app) {
     std::printf("%-24s %12s\n", "metric", scene.name.c_str());
     std::printf("%-24s %12.3f\n", "collision_pct", m.collision_pct);
     std::printf("%-24s %12.3f\n", "misclassification_pct", m.misclassification_pct);
-    std::printf("%-24s %12.3f%s\n", "mean_l1_cm", show(m.mean_l1_cm), std::isfinite(m.mean_l1_cm) ? "" : " (inf: uncovered)");
+    std::printf("%-24s %12.3f%s\n", "mean_l1_cm", show(m.mean_l1_cm),
+                std::isfinite(m.mean_l1_cm) ? "" : " (inf: uncovered)");
     std::printf("%-24s %12.3f\n", "max_l1_cm", show(m.max_l1_cm));
     std::printf("%-24s %12lld\n", "points", (long long)m.points);
     std::printf("%-24s %12.1f\n", "seconds", m.seconds);

@@ -15,7 +15,9 @@ Runner addGtEsdfCommand(CLI::App& app) {
     double voxel_m = 0, padding_m = 0;
   };
   auto a = std::make_shared<Args>();
-  cmd->add_option("scene", a->scene, "scene file (ngpmpc-scene/1)")->required()->check(CLI::ExistingFile);
+  cmd->add_option("scene", a->scene, "scene file (ngpmpc-scene/1)")
+      ->required()
+      ->check(CLI::ExistingFile);
   cmd->add_option("--out", a->out, "output .vdb (FloatGrid \"esdf\")")->required();
   cmd->add_option("--voxel", a->voxel_m,
                   "uniform voxel size in metres (default: the 300 x 250 x 90 metric grid)")
@@ -33,17 +35,18 @@ Runner addGtEsdfCommand(CLI::App& app) {
       if (a->padding_m > 0) throw std::runtime_error("--padding needs --voxel");
       spec = sim::metricGrid(scene);
     }
-    if (const std::string err = spec.validate(); !err.empty()) throw std::runtime_error("grid: " + err);
+    if (const std::string err = spec.validate(); !err.empty())
+      throw std::runtime_error("grid: " + err);
     const sim::GroundTruth truth(scene);
     Progress progress("gt-esdf", spec.size(), "points");
     const DenseGrid grid = truth.evaluate(spec, &progress);
     progress.finish();
     writeEsdfVdb(a->out, grid);
     if (!a->dense.empty()) writeDenseGrid(a->dense, grid);
-    std::printf("ground truth of %s: %d x %d x %d samples (voxel %.4g x %.4g x %.4g m) in %.1f s -> %s\n",
-                scene.name.c_str(), spec.dims.x(), spec.dims.y(), spec.dims.z(),
-                spec.voxel_size_m.x(), spec.voxel_size_m.y(), spec.voxel_size_m.z(),
-                progress.elapsedSeconds(), a->out.c_str());
+    std::printf(
+        "ground truth of %s: %d x %d x %d samples (voxel %.4g x %.4g x %.4g m) in %.1f s -> %s\n",
+        scene.name.c_str(), spec.dims.x(), spec.dims.y(), spec.dims.z(), spec.voxel_size_m.x(),
+        spec.voxel_size_m.y(), spec.voxel_size_m.z(), progress.elapsedSeconds(), a->out.c_str());
   };
 }
 

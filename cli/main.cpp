@@ -11,6 +11,7 @@
 #include "ngpmpc/common/progress.h"
 
 int main(int argc, char** argv) {
+  std::setvbuf(stdout, nullptr, _IOLBF, 0);  // keep results and progress lines in order
   CLI::App app{"ngpmpc: RGB-only tabletop reconstruction and collision-free arm control"};
   app.require_subcommand(1);
   int threads = 0;
@@ -27,6 +28,7 @@ int main(int argc, char** argv) {
   add(&ngpmpc::cli::addRenderCommand);
   add(&ngpmpc::cli::addGtEsdfCommand);
   add(&ngpmpc::cli::addEvalEsdfCommand);
+  add(&ngpmpc::cli::addDemoCommand);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

@@ -8,7 +8,8 @@
 namespace ngpmpc::cli {
 
 Runner addRenderCommand(CLI::App& app) {
-  auto* cmd = app.add_subcommand("render", "render a synthetic scan of a scene (transforms.json + images)");
+  auto* cmd =
+      app.add_subcommand("render", "render a synthetic scan of a scene (transforms.json + images)");
   struct Args {
     std::string scene, out, profile = "clean", trajectory = "wrist", distortion;
     int views = 120, width = 640, height = 480, spp = 4;
@@ -17,7 +18,9 @@ Runner addRenderCommand(CLI::App& app) {
     uint32_t seed = 1;
   };
   auto a = std::make_shared<Args>();
-  cmd->add_option("scene", a->scene, "scene file (ngpmpc-scene/1)")->required()->check(CLI::ExistingFile);
+  cmd->add_option("scene", a->scene, "scene file (ngpmpc-scene/1)")
+      ->required()
+      ->check(CLI::ExistingFile);
   cmd->add_option("--out", a->out, "output folder")->required();
   cmd->add_option("--profile", a->profile, "clean | realistic")
       ->check(CLI::IsMember({"clean", "realistic"}));
@@ -26,7 +29,8 @@ Runner addRenderCommand(CLI::App& app) {
   cmd->add_option("--views", a->views, "number of views")->check(CLI::Range(1, 10000));
   cmd->add_option("--width", a->width, "image width (px)")->check(CLI::Range(8, 8192));
   cmd->add_option("--height", a->height, "image height (px)")->check(CLI::Range(8, 8192));
-  cmd->add_option("--hfov", a->hfov_deg, "horizontal field of view (degrees)")->check(CLI::Range(10.0, 150.0));
+  cmd->add_option("--hfov", a->hfov_deg, "horizontal field of view (degrees)")
+      ->check(CLI::Range(10.0, 150.0));
   cmd->add_option("--distortion", a->distortion, "OpenCV distortion k1,k2,p1,p2[,k3]");
   cmd->add_option("--spp", a->spp, "colour samples per pixel (1, 4, 9 or 16)")
       ->check(CLI::IsMember({1, 4, 9, 16}));
@@ -53,7 +57,8 @@ Runner addRenderCommand(CLI::App& app) {
         }
       }
       if (k.size() != 4 && k.size() != 5)
-        throw std::runtime_error("--distortion: expected 4 or 5 comma-separated numbers (k1,k2,p1,p2[,k3])");
+        throw std::runtime_error(
+            "--distortion: expected 4 or 5 comma-separated numbers (k1,k2,p1,p2[,k3])");
       o.camera.k1 = k[0];
       o.camera.k2 = k[1];
       o.camera.p1 = k[2];
@@ -69,9 +74,10 @@ Runner addRenderCommand(CLI::App& app) {
     Progress progress("render", a->views, "views");
     const sim::ScanRenderSummary s = sim::renderScan(scene, o, a->out, &progress);
     progress.finish();
-    std::printf("rendered %d views of %s (%s profile) to %s in %.1f s: %.2f views/s, %.1f Mrays/s\n",
-                s.frames, scene.name.c_str(), a->profile.c_str(), a->out.c_str(), s.seconds,
-                s.frames / s.seconds, s.rays_per_second / 1e6);
+    std::printf(
+        "rendered %d views of %s (%s profile) to %s in %.1f s: %.2f views/s, %.1f Mrays/s\n",
+        s.frames, scene.name.c_str(), a->profile.c_str(), a->out.c_str(), s.seconds,
+        s.frames / s.seconds, s.rays_per_second / 1e6);
     if (o.profile == sim::ScanProfile::kRealistic)
       std::printf("pose error written into transforms.json: mean %.2f mm, %.3f deg\n",
                   1000 * s.mean_translation_error_m, s.mean_rotation_error_deg);

@@ -39,8 +39,9 @@ nlohmann::json readJson(const std::filesystem::path& p) {
 
 TEST(Cli, RenderWritesAnInstantNgpDataset) {
   std::filesystem::remove_all(kOut / "render");
-  const Result r = run("render " + kScenes + "tabletop-1.json --out " + (kOut / "render").string() +
-                       " --views 3 --width 64 --height 48 --depth --profile realistic --true-poses");
+  const Result r =
+      run("render " + kScenes + "tabletop-1.json --out " + (kOut / "render").string() +
+          " --views 3 --width 64 --height 48 --depth --profile realistic --true-poses");
   ASSERT_EQ(r.status, 0) << r.output;
   EXPECT_NE(r.output.find("rendered 3 views"), std::string::npos) << r.output;
   const nlohmann::json t = readJson(kOut / "render" / "transforms.json");
@@ -95,7 +96,8 @@ TEST(Cli, BadInputFailsWithOneLineReason) {
   EXPECT_NE(r.output.find("/nonexistent/scene.json"), std::string::npos) << r.output;
 
   std::ofstream(kOut / "wrong_format.json") << R"({"format": "other/1"})";
-  r = run("gt-esdf " + (kOut / "wrong_format.json").string() + " --out " + (kOut / "x.vdb").string());
+  r = run("gt-esdf " + (kOut / "wrong_format.json").string() + " --out " +
+          (kOut / "x.vdb").string());
   EXPECT_EQ(r.status, 1);
   EXPECT_NE(r.output.find("error: "), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("format: must be \"ngpmpc-scene/1\""), std::string::npos) << r.output;

@@ -110,8 +110,9 @@ bool DenseGrid::sampleWithGradient(const Eigen::Vector3d& p_m, float* value,
     const double gy = lerp(lerp(c[0][1][0] - c[0][0][0], c[1][1][0] - c[1][0][0], tx),
                            lerp(c[0][1][1] - c[0][0][1], c[1][1][1] - c[1][0][1], tx), tz);
     const double gz = c1 - c0;
-    *gradient = Eigen::Vector3f(float(gx / spec_.voxel_size_m.x()), float(gy / spec_.voxel_size_m.y()),
-                                float(gz / spec_.voxel_size_m.z()));
+    *gradient =
+        Eigen::Vector3f(float(gx / spec_.voxel_size_m.x()), float(gy / spec_.voxel_size_m.y()),
+                        float(gz / spec_.voxel_size_m.z()));
   }
   return true;
 }

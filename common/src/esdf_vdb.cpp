@@ -82,7 +82,8 @@ DenseGrid readEsdfVdb(const std::filesystem::path& path) {
     axis[a] = xf.indexToWorld(e) - o;
     for (int b = 0; b < 3; ++b) {
       if (b != a && std::abs(axis[a][b]) > 1e-9 * std::abs(axis[a][a]))
-        throw std::runtime_error(path.string() + ": grid transform is rotated; only axis-aligned "
+        throw std::runtime_error(path.string() +
+                                 ": grid transform is rotated; only axis-aligned "
                                  "voxel transforms are supported");
     }
     if (!(axis[a][a] > 0.0))

@@ -10,9 +10,12 @@ std::atomic<bool> g_enabled{true};
 
 std::string formatSeconds(double s) {
   char buf[32];
-  if (s < 60) std::snprintf(buf, sizeof(buf), "%.1fs", s);
-  else if (s < 3600) std::snprintf(buf, sizeof(buf), "%dm%02ds", int(s) / 60, int(s) % 60);
-  else std::snprintf(buf, sizeof(buf), "%dh%02dm", int(s) / 3600, (int(s) % 3600) / 60);
+  if (s < 60)
+    std::snprintf(buf, sizeof(buf), "%.1fs", s);
+  else if (s < 3600)
+    std::snprintf(buf, sizeof(buf), "%dm%02ds", int(s) / 60, int(s) % 60);
+  else
+    std::snprintf(buf, sizeof(buf), "%dh%02dm", int(s) / 3600, (int(s) % 3600) / 60);
   return buf;
 }
 }  // namespace
@@ -20,8 +23,12 @@ std::string formatSeconds(double s) {
 void Progress::setEnabled(bool enabled) { g_enabled = enabled; }
 
 Progress::Progress(std::string label, int64_t total, std::string unit)
-    : label_(std::move(label)), unit_(std::move(unit)), total_(total),
-      start_(std::chrono::steady_clock::now()), last_print_(start_), tty_(isatty(2) != 0) {}
+    : label_(std::move(label)),
+      unit_(std::move(unit)),
+      total_(total),
+      start_(std::chrono::steady_clock::now()),
+      last_print_(start_),
+      tty_(isatty(2) != 0) {}
 
 Progress::~Progress() { finish(); }
 
@@ -44,9 +51,7 @@ void Progress::setStatus(std::string status) {
   status_ = std::move(status);
 }
 
-void Progress::finish() {
-  print(true);
-}
+void Progress::finish() { print(true); }
 
 void Progress::print(bool final) {
   if (!g_enabled) return;
@@ -68,7 +73,8 @@ void Progress::print(bool final) {
   char line[256];
   if (final) {
     std::snprintf(line, sizeof(line), "%s: %lld/%lld %s done in %s", label_.c_str(),
-                  (long long)done, (long long)total_, unit_.c_str(), formatSeconds(elapsed).c_str());
+                  (long long)done, (long long)total_, unit_.c_str(),
+                  formatSeconds(elapsed).c_str());
   } else {
     const double eta = frac > 0 ? elapsed * (1 - frac) / frac : 0;
     std::snprintf(line, sizeof(line), "%s: %5.1f%% %lld/%lld %s, %s elapsed, ETA %s",
@@ -77,8 +83,10 @@ void Progress::print(bool final) {
   }
   std::string text = line;
   if (!status_.empty()) text += "  " + status_;
-  if (tty_) std::fprintf(stderr, "\r\033[K%s%s", text.c_str(), final ? "\n" : "");
-  else std::fprintf(stderr, "%s\n", text.c_str());
+  if (tty_)
+    std::fprintf(stderr, "\r\033[K%s%s", text.c_str(), final ? "\n" : "");
+  else
+    std::fprintf(stderr, "%s\n", text.c_str());
   std::fflush(stderr);
 }
 

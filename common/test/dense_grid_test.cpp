@@ -28,8 +28,9 @@ TEST(DenseGrid, TrilinearIsExactOnLinearFieldsAndInfiniteOutside) {
   std::mt19937_64 rng(1);
   std::uniform_real_distribution<double> u(0, 1);
   for (int n = 0; n < 1000; ++n) {
-    const Eigen::Vector3d p = spec.origin_m + Eigen::Vector3d(u(rng) * 29, u(rng) * 24, u(rng) * 8)
-                                                  .cwiseProduct(spec.voxel_size_m);
+    const Eigen::Vector3d p =
+        spec.origin_m +
+        Eigen::Vector3d(u(rng) * 29, u(rng) * 24, u(rng) * 8).cwiseProduct(spec.voxel_size_m);
     float value;
     Eigen::Vector3f grad;
     ASSERT_TRUE(g.sampleWithGradient(p, &value, &grad));

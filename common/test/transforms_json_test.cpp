@@ -46,12 +46,15 @@ std::string errorOf(const std::string& text) {
 TEST(TransformsJson, BadFilesNameTheField) {
   const std::string head = R"({"w": 640, "h": 480, "fl_x": 500, )";
   EXPECT_NE(errorOf("{").find("not valid JSON"), std::string::npos);
-  EXPECT_NE(errorOf(R"({"h": 480, "fl_x": 500, "frames": []})").find("w: missing"), std::string::npos);
+  EXPECT_NE(errorOf(R"({"h": 480, "fl_x": 500, "frames": []})").find("w: missing"),
+            std::string::npos);
   EXPECT_NE(errorOf(head + R"("frames": []})").find("frames: must be a non-empty array"),
             std::string::npos);
-  EXPECT_NE(errorOf(head + R"("frames": [{"file_path": "a.png", "transform_matrix": [[1,0,0,0],[0,1,0,0]]}]})")
-                .find("frames[0].transform_matrix"),
-            std::string::npos);
+  EXPECT_NE(
+      errorOf(head +
+              R"("frames": [{"file_path": "a.png", "transform_matrix": [[1,0,0,0],[0,1,0,0]]}]})")
+          .find("frames[0].transform_matrix"),
+      std::string::npos);
   EXPECT_NE(errorOf(head + R"("frames": [{"file_path": "a.png", "transform_matrix":
       [[2,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}]})")
                 .find("not orthonormal"),

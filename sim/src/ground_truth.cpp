@@ -29,14 +29,15 @@ double GroundTruth::signedDistance(const Eigen::Vector3d& p) const {
 
 DenseGrid GroundTruth::evaluate(const GridSpec& spec, Progress* progress) const {
   DenseGrid grid(spec);
-  tbb::parallel_for(tbb::blocked_range<int>(0, spec.dims.x()), [&](const tbb::blocked_range<int>& r) {
-    for (int i = r.begin(); i < r.end(); ++i) {
-      for (int j = 0; j < spec.dims.y(); ++j)
-        for (int k = 0; k < spec.dims.z(); ++k)
-          grid.at(i, j, k) = float(signedDistance(spec.point(i, j, k)));
-      if (progress) progress->advance(int64_t(spec.dims.y()) * spec.dims.z());
-    }
-  });
+  tbb::parallel_for(tbb::blocked_range<int>(0, spec.dims.x()),
+                    [&](const tbb::blocked_range<int>& r) {
+                      for (int i = r.begin(); i < r.end(); ++i) {
+                        for (int j = 0; j < spec.dims.y(); ++j)
+                          for (int k = 0; k < spec.dims.z(); ++k)
+                            grid.at(i, j, k) = float(signedDistance(spec.point(i, j, k)));
+                        if (progress) progress->advance(int64_t(spec.dims.y()) * spec.dims.z());
+                      }
+                    });
   return grid;
 }
 

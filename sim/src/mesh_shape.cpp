@@ -19,9 +19,9 @@ TriangleMesh loadMeshFile(const std::filesystem::path& path, double scale) {
     throw std::runtime_error(path.string() + ": mesh file not found");
   Assimp::Importer importer;
   // No normal fixing or welding heuristics: the geometry must stay what the file says.
-  const aiScene* scene = importer.ReadFile(
-      path.string(), aiProcess_Triangulate | aiProcess_PreTransformVertices |
-                         aiProcess_JoinIdenticalVertices | aiProcess_SortByPType);
+  const aiScene* scene =
+      importer.ReadFile(path.string(), aiProcess_Triangulate | aiProcess_PreTransformVertices |
+                                           aiProcess_JoinIdenticalVertices | aiProcess_SortByPType);
   if (!scene || !scene->mRootNode)
     throw std::runtime_error(path.string() + ": cannot read mesh: " + importer.GetErrorString());
   TriangleMesh mesh;
@@ -42,8 +42,7 @@ TriangleMesh loadMeshFile(const std::filesystem::path& path, double scale) {
                                   offset + int(face.mIndices[2]));
     }
   }
-  if (mesh.triangles.empty())
-    throw std::runtime_error(path.string() + ": mesh has no triangles");
+  if (mesh.triangles.empty()) throw std::runtime_error(path.string() + ": mesh has no triangles");
   return mesh;
 }
 
@@ -116,8 +115,9 @@ MeshShape::MeshShape(TriangleMesh mesh, double base_tolerance_m)
   scene_ = rtcNewScene(embreeDevice());
   rtcSetSceneBuildQuality(scene_, RTC_BUILD_QUALITY_HIGH);
   RTCGeometry geom = rtcNewGeometry(embreeDevice(), RTC_GEOMETRY_TYPE_TRIANGLE);
-  auto* vb = static_cast<float*>(rtcSetNewGeometryBuffer(
-      geom, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3, 3 * sizeof(float), mesh_.vertices.size()));
+  auto* vb = static_cast<float*>(rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0,
+                                                         RTC_FORMAT_FLOAT3, 3 * sizeof(float),
+                                                         mesh_.vertices.size()));
   auto* ib = static_cast<unsigned*>(rtcSetNewGeometryBuffer(
       geom, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, 3 * sizeof(unsigned), n));
   for (size_t v = 0; v < mesh_.vertices.size(); ++v)

@@ -37,12 +37,15 @@ struct Tally {
   }
 };
 
-nlohmann::json finiteOrNull(double x) { return std::isfinite(x) ? nlohmann::json(x) : nlohmann::json(); }
+nlohmann::json finiteOrNull(double x) {
+  return std::isfinite(x) ? nlohmann::json(x) : nlohmann::json();
+}
 
 }  // namespace
 
 GridSpec metricGrid(const Scene& scene) {
-  return GridSpec::cellCentres(scene.workspace_min, scene.workspace_max, Eigen::Vector3i(300, 250, 90));
+  return GridSpec::cellCentres(scene.workspace_min, scene.workspace_max,
+                               Eigen::Vector3i(300, 250, 90));
 }
 
 EsdfMetrics computeEsdfMetrics(const DenseGrid& truth, const DenseGrid& prediction) {
@@ -90,7 +93,8 @@ EsdfMetrics computeEsdfMetrics(const DenseGrid& truth, const DenseGrid& predicti
   m.near_surface_points = total.near;
   m.uncovered_points = total.uncovered;
   m.uncovered_near_surface = total.uncovered_near;
-  m.collision_pct = total.occupied ? 100.0 * double(total.collisions) / double(total.occupied) : 0.0;
+  m.collision_pct =
+      total.occupied ? 100.0 * double(total.collisions) / double(total.occupied) : 0.0;
   m.misclassification_pct = 100.0 * double(total.misclassified) / double(m.points);
   m.mean_l1_cm_covered = total.l1_count ? 100.0 * total.l1_sum / double(total.l1_count) : 0.0;
   m.max_l1_cm_covered = 100.0 * total.l1_max;

@@ -12,7 +12,8 @@ namespace {
 const cv::Scalar kBlack(0, 0, 0), kGrey(128, 128, 128), kWhite(255, 255, 255);
 
 void write(const std::filesystem::path& png, const cv::Mat& img) {
-  if (!cv::imwrite(png.string(), img)) throw std::runtime_error(png.string() + ": cannot write PNG");
+  if (!cv::imwrite(png.string(), img))
+    throw std::runtime_error(png.string() + ": cannot write PNG");
 }
 
 void text(cv::Mat& img, const std::string& s, cv::Point at, double scale = 0.45) {
@@ -37,11 +38,10 @@ cv::Mat colourField(const cv::Mat& field, double range_m) {
         colour.at<cv::Vec3b>(r, c) = cv::Vec3b(128, 128, 128);
         continue;
       }
-      const bool zero_crossing =
-          (c + 1 < field.cols && std::isfinite(field.at<float>(r, c + 1)) &&
-           (v > 0) != (field.at<float>(r, c + 1) > 0)) ||
-          (r + 1 < field.rows && std::isfinite(field.at<float>(r + 1, c)) &&
-           (v > 0) != (field.at<float>(r + 1, c) > 0));
+      const bool zero_crossing = (c + 1 < field.cols && std::isfinite(field.at<float>(r, c + 1)) &&
+                                  (v > 0) != (field.at<float>(r, c + 1) > 0)) ||
+                                 (r + 1 < field.rows && std::isfinite(field.at<float>(r + 1, c)) &&
+                                  (v > 0) != (field.at<float>(r + 1, c) > 0));
       if (zero_crossing) colour.at<cv::Vec3b>(r, c) = cv::Vec3b(0, 0, 0);
     }
   return colour;
@@ -70,9 +70,9 @@ void plotAccuracyCurve(const EsdfMetrics& m, const std::filesystem::path& png) {
   text(img, "share of points with |g| <= 5 cm below the error threshold", {left, 25}, 0.5);
   text(img, "error threshold (cm)", {W / 2 - 70, H - 12}, 0.5);
   text(img,
-       m.accuracy_curve.empty()
-           ? std::string("no points")
-           : cv::format("mean L1 %.2f cm, collision %.2f %%", m.mean_l1_cm_covered, m.collision_pct),
+       m.accuracy_curve.empty() ? std::string("no points")
+                                : cv::format("mean L1 %.2f cm, collision %.2f %%",
+                                             m.mean_l1_cm_covered, m.collision_pct),
        {left + 10, top + ph - 12}, 0.45);
   write(png, img);
 }
@@ -81,8 +81,10 @@ void plotSdfSlice(const GroundTruth& truth, const DenseGrid& prediction,
                   const std::filesystem::path& png, double height, double range_m, double pixel_m) {
   const Scene& s = truth.scene();
   const double z = s.table.top_z + height;
-  const int cols = std::max(2, int(std::lround((s.workspace_max.y() - s.workspace_min.y()) / pixel_m)));
-  const int rows = std::max(2, int(std::lround((s.workspace_max.x() - s.workspace_min.x()) / pixel_m)));
+  const int cols =
+      std::max(2, int(std::lround((s.workspace_max.y() - s.workspace_min.y()) / pixel_m)));
+  const int rows =
+      std::max(2, int(std::lround((s.workspace_max.x() - s.workspace_min.x()) / pixel_m)));
   // Image up is +x (away from the robot), image right is -y: the view from above, robot below.
   cv::Mat gt(rows, cols, CV_32F), pred(rows, cols, CV_32F);
   for (int r = 0; r < rows; ++r)
@@ -101,9 +103,11 @@ void plotSdfSlice(const GroundTruth& truth, const DenseGrid& prediction,
   text(img, "prediction", {2 * pad + cols, pad - 10});
   // Colour bar.
   cv::Mat ramp(1, 2 * cols + pad, CV_32F);
-  for (int c = 0; c < ramp.cols; ++c) ramp.at<float>(0, c) = float(-range_m + 2 * range_m * c / (ramp.cols - 1));
+  for (int c = 0; c < ramp.cols; ++c)
+    ramp.at<float>(0, c) = float(-range_m + 2 * range_m * c / (ramp.cols - 1));
   cv::Mat ramp_img;
-  cv::resize(colourField(ramp, range_m), ramp_img, cv::Size(ramp.cols, bar), 0, 0, cv::INTER_NEAREST);
+  cv::resize(colourField(ramp, range_m), ramp_img, cv::Size(ramp.cols, bar), 0, 0,
+             cv::INTER_NEAREST);
   ramp_img.copyTo(img(cv::Rect(pad, rows + pad + 12, ramp.cols, bar)));
   const int label_y = rows + pad + 12 + bar + 16;
   text(img, cv::format("%.0f cm", -100 * range_m), {pad, label_y});

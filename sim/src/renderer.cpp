@@ -80,11 +80,11 @@ Renderer::~Renderer() {
 void Renderer::addSurface(const TriangleMesh& mesh, const Eigen::Isometry3d& T_base_local,
                           int object, const Material& material, double texture_scale) {
   RTCGeometry geom = rtcNewGeometry(embreeDevice(), RTC_GEOMETRY_TYPE_TRIANGLE);
-  auto* vb = static_cast<float*>(rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0,
-                                                         RTC_FORMAT_FLOAT3, 3 * sizeof(float),
-                                                         mesh.vertices.size()));
-  auto* ib = static_cast<unsigned*>(rtcSetNewGeometryBuffer(
-      geom, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, 3 * sizeof(unsigned), mesh.triangles.size()));
+  auto* vb = static_cast<float*>(rtcSetNewGeometryBuffer(
+      geom, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3, 3 * sizeof(float), mesh.vertices.size()));
+  auto* ib = static_cast<unsigned*>(rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_INDEX, 0,
+                                                            RTC_FORMAT_UINT3, 3 * sizeof(unsigned),
+                                                            mesh.triangles.size()));
   for (size_t v = 0; v < mesh.vertices.size(); ++v) {
     const Vector3d p = T_base_local * mesh.vertices[v].cast<double>();
     for (int a = 0; a < 3; ++a) vb[3 * v + a] = float(p[a]);
@@ -176,34 +176,35 @@ RenderedView Renderer::render(const CameraIntrinsics& camera, const Eigen::Isome
   const int n = std::max(1, int(std::lround(std::sqrt(double(options_.samples_per_pixel)))));
   const Vector3d origin = T.translation();
   const Vector3d axis = T.linear().col(2);
-  tbb::parallel_for(tbb::blocked_range<int>(0, camera.height), [&](const tbb::blocked_range<int>& r) {
-    for (int v = r.begin(); v < r.end(); ++v) {
-      auto* rgb = view.rgb.ptr<cv::Vec3f>(v);
-      auto* depth = view.depth_m.ptr<float>(v);
-      auto* id = view.object_id.ptr<int>(v);
-      for (int u = 0; u < camera.width; ++u) {
-        unsigned geom;
-        const Vector3d d_centre = T.linear() * camera.ray({u + 0.5, v + 0.5});
-        const RayHit centre = castWithGeom(origin, d_centre, &geom);
-        depth[u] = centre.hit ? float(centre.distance_m * d_centre.dot(axis)) : 0.f;
-        id[u] = centre.object;
-        Vector3d colour = Vector3d::Zero();
-        if (n == 1) {
-          colour = shade(centre, geom);
-        } else {
-          for (int a = 0; a < n; ++a)
-            for (int b = 0; b < n; ++b) {
-              const Eigen::Vector2d px(u + (a + 0.5) / n, v + (b + 0.5) / n);
-              const Vector3d d = T.linear() * camera.ray(px);
-              const RayHit h = castWithGeom(origin, d, &geom);
-              colour += shade(h, geom);
+  tbb::parallel_for(
+      tbb::blocked_range<int>(0, camera.height), [&](const tbb::blocked_range<int>& r) {
+        for (int v = r.begin(); v < r.end(); ++v) {
+          auto* rgb = view.rgb.ptr<cv::Vec3f>(v);
+          auto* depth = view.depth_m.ptr<float>(v);
+          auto* id = view.object_id.ptr<int>(v);
+          for (int u = 0; u < camera.width; ++u) {
+            unsigned geom;
+            const Vector3d d_centre = T.linear() * camera.ray({u + 0.5, v + 0.5});
+            const RayHit centre = castWithGeom(origin, d_centre, &geom);
+            depth[u] = centre.hit ? float(centre.distance_m * d_centre.dot(axis)) : 0.f;
+            id[u] = centre.object;
+            Vector3d colour = Vector3d::Zero();
+            if (n == 1) {
+              colour = shade(centre, geom);
+            } else {
+              for (int a = 0; a < n; ++a)
+                for (int b = 0; b < n; ++b) {
+                  const Eigen::Vector2d px(u + (a + 0.5) / n, v + (b + 0.5) / n);
+                  const Vector3d d = T.linear() * camera.ray(px);
+                  const RayHit h = castWithGeom(origin, d, &geom);
+                  colour += shade(h, geom);
+                }
+              colour /= double(n * n);
             }
-          colour /= double(n * n);
+            rgb[u] = cv::Vec3f(float(colour.x()), float(colour.y()), float(colour.z()));
+          }
         }
-        rgb[u] = cv::Vec3f(float(colour.x()), float(colour.y()), float(colour.z()));
-      }
-    }
-  });
+      });
   return view;
 }
 

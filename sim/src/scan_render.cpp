@@ -83,7 +83,8 @@ ScanRenderSummary renderScan(const Scene& scene, const ScanRenderOptions& o,
   if (o.views < 1 || o.views > 10000)
     throw std::runtime_error("views must be in [1, 10000] (got " + std::to_string(o.views) + ")");
   if (o.trajectory != "wrist" && o.trajectory != "orbit")
-    throw std::runtime_error("trajectory must be \"wrist\" or \"orbit\" (got \"" + o.trajectory + "\")");
+    throw std::runtime_error("trajectory must be \"wrist\" or \"orbit\" (got \"" + o.trajectory +
+                             "\")");
   std::filesystem::create_directories(out_dir / "images");
   if (o.write_depth) std::filesystem::create_directories(out_dir / "depth");
 
@@ -111,19 +112,19 @@ ScanRenderSummary renderScan(const Scene& scene, const ScanRenderOptions& o,
   const Renderer renderer(scene, o.render);
   ScanDataset written, truth;
   written.intrinsics = truth.intrinsics = o.camera;
-  nlohmann::json extra = {{"scene", scene.name},
-                          {"units", "metres"},
-                          {"frame", "robot base"},
-                          {"profile", realistic ? "realistic" : "clean"},
-                          {"trajectory", o.trajectory},
-                          {"seed", o.seed},
-                          {"workspace",
-                           {{"min", {scene.workspace_min.x(), scene.workspace_min.y(),
-                                     scene.workspace_min.z()}},
-                            {"max", {scene.workspace_max.x(), scene.workspace_max.y(),
-                                     scene.workspace_max.z()}}}}};
+  nlohmann::json extra = {
+      {"scene", scene.name},
+      {"units", "metres"},
+      {"frame", "robot base"},
+      {"profile", realistic ? "realistic" : "clean"},
+      {"trajectory", o.trajectory},
+      {"seed", o.seed},
+      {"workspace",
+       {{"min", {scene.workspace_min.x(), scene.workspace_min.y(), scene.workspace_min.z()}},
+        {"max", {scene.workspace_max.x(), scene.workspace_max.y(), scene.workspace_max.z()}}}}};
   written.extra = extra;
-  written.extra["poses"] = realistic ? "forward kinematics + hand-eye (with their errors)" : "exact";
+  written.extra["poses"] =
+      realistic ? "forward kinematics + hand-eye (with their errors)" : "exact";
   truth.extra = extra;
   truth.extra["poses"] = "exact";
 
@@ -156,8 +157,9 @@ ScanRenderSummary renderScan(const Scene& scene, const ScanRenderOptions& o,
     if (realistic) {
       // Forward-kinematics error: a small base-frame perturbation of each frame's pose.
       Eigen::Isometry3d fk_error = Eigen::Isometry3d::Identity();
-      fk_error.linear() = smallRotation(Eigen::Vector3d(n01(pose_rng), n01(pose_rng), n01(pose_rng)) *
-                                        o.fk_rotation_deg * M_PI / 180);
+      fk_error.linear() =
+          smallRotation(Eigen::Vector3d(n01(pose_rng), n01(pose_rng), n01(pose_rng)) *
+                        o.fk_rotation_deg * M_PI / 180);
       fk_error.translation() =
           Eigen::Vector3d(n01(pose_rng), n01(pose_rng), n01(pose_rng)) * o.fk_translation_m;
       Eigen::Isometry3d T_noisy = T_true * hand_eye_error;
@@ -177,7 +179,8 @@ ScanRenderSummary renderScan(const Scene& scene, const ScanRenderOptions& o,
   if (o.write_true_poses) writeTransformsJson(out_dir / "transforms_true.json", truth);
   summary.frames = int(poses.size());
   summary.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-  const double rays = double(poses.size()) * o.camera.width * o.camera.height * (spp > 1 ? spp + 1 : 1);
+  const double rays =
+      double(poses.size()) * o.camera.width * o.camera.height * (spp > 1 ? spp + 1 : 1);
   summary.rays_per_second = rays / std::max(1e-9, summary.seconds);
   return summary;
 }

@@ -146,7 +146,8 @@ ShapePtr readShape(const Reader& r, const std::filesystem::path& base_dir) {
       const Eigen::Vector2d p(prof[i][0].get<double>(), prof[i][1].get<double>());
       if (!p.allFinite()) r.fail(key, "must be finite");
       if (p.x() < 0) r.fail(key + "[0]", "radius must be >= 0 (got " + Reader::fmt(p.x()) + ")");
-      if (i == 0 && p.y() != 0) r.fail(key + "[1]", "first z must be 0 (got " + Reader::fmt(p.y()) + ")");
+      if (i == 0 && p.y() != 0)
+        r.fail(key + "[1]", "first z must be 0 (got " + Reader::fmt(p.y()) + ")");
       if (i > 0 && !(p.y() > pts.back().y()))
         r.fail(key + "[1]", "z must increase strictly (got " + Reader::fmt(p.y()) + " after " +
                                 Reader::fmt(pts.back().y()) + ")");
@@ -171,8 +172,8 @@ ShapePtr readShape(const Reader& r, const std::filesystem::path& base_dir) {
     const double radius = r.positive("radius"), height = r.positive("height");
     const double wall = r.positive("wall");
     if (height > radius)
-      r.fail("height", "must be <= radius (got " + Reader::fmt(height) + " > " +
-                           Reader::fmt(radius) + ")");
+      r.fail("height",
+             "must be <= radius (got " + Reader::fmt(height) + " > " + Reader::fmt(radius) + ")");
     if (wall >= radius) r.fail("wall", "must be < radius (got " + Reader::fmt(wall) + ")");
     return std::make_shared<RevolvedShape>(RevolvedShape::bowl(radius, height, wall));
   }
@@ -195,9 +196,9 @@ ShapePtr readShape(const Reader& r, const std::filesystem::path& base_dir) {
 }  // namespace
 
 Eigen::AlignedBox3d Table::box() const {
-  return {Eigen::Vector3d(center.x() - 0.5 * size.x(), center.y() - 0.5 * size.y(),
-                          top_z - thickness),
-          Eigen::Vector3d(center.x() + 0.5 * size.x(), center.y() + 0.5 * size.y(), top_z)};
+  return {
+      Eigen::Vector3d(center.x() - 0.5 * size.x(), center.y() - 0.5 * size.y(), top_z - thickness),
+      Eigen::Vector3d(center.x() + 0.5 * size.x(), center.y() + 0.5 * size.y(), top_z)};
 }
 
 Eigen::Isometry3d poseFromRpyDeg(const Eigen::Vector3d& position, const Eigen::Vector3d& rpy) {
@@ -219,7 +220,8 @@ void Scene::addObject(std::string name, ShapePtr shape, const Eigen::Isometry3d&
   o.T_base_object = T;
   o.material = material;
   const Eigen::AlignedBox3d b = o.shape->bounds();
-  for (int c = 0; c < 8; ++c) o.bounds_base.extend(T * b.corner(Eigen::AlignedBox3d::CornerType(c)));
+  for (int c = 0; c < 8; ++c)
+    o.bounds_base.extend(T * b.corner(Eigen::AlignedBox3d::CornerType(c)));
   const bool upright = (T.linear().col(2) - Eigen::Vector3d::UnitZ()).norm() < 1e-9;
   const Eigen::AlignedBox3d tb = table.box();
   o.on_table = upright && std::abs(T.translation().z() - table.top_z) < 1e-9 &&
@@ -278,11 +280,11 @@ Scene parseScene(const std::string& text, const std::filesystem::path& base_dir,
     const std::string name = o.has("name") ? o.string("name") : "object" + std::to_string(i);
     ShapePtr shape = readShape(o.child("shape"), base_dir);
     const Eigen::Vector3d position = o.vec("position", 3);
-    const Eigen::Vector3d rpy = o.has("rpy_deg") ? Eigen::Vector3d(o.vec("rpy_deg", 3))
-                                                 : Eigen::Vector3d::Zero();
-    const Material material = o.has("material")
-                                  ? readMaterial(o.child("material"), Eigen::Vector3d(0.6, 0.6, 0.6))
-                                  : Material{};
+    const Eigen::Vector3d rpy =
+        o.has("rpy_deg") ? Eigen::Vector3d(o.vec("rpy_deg", 3)) : Eigen::Vector3d::Zero();
+    const Material material =
+        o.has("material") ? readMaterial(o.child("material"), Eigen::Vector3d(0.6, 0.6, 0.6))
+                          : Material{};
     scene.addObject(name, shape, poseFromRpyDeg(position, rpy), material);
   }
   return scene;

@@ -24,8 +24,8 @@ double BoxShape::signedDistance(const Vector3d& p, bool open_base) const {
   if (outside > 0) return outside;
   if (open_base) {
     // Depth to the four sides and the top only; the bottom face is glued to the table.
-    const double depth = std::min({half_.x() - std::abs(p.x()), half_.y() - std::abs(p.y()),
-                                   2 * half_.z() - p.z()});
+    const double depth =
+        std::min({half_.x() - std::abs(p.x()), half_.y() - std::abs(p.y()), 2 * half_.z() - p.z()});
     return -depth;
   }
   return q.maxCoeff();
@@ -137,20 +137,28 @@ RevolvedShape RevolvedShape::cup(double r, double h, double w) {
 
 std::string RevolvedShape::type() const {
   switch (kind_) {
-    case Kind::kCylinder: return "cylinder";
-    case Kind::kSphere: return "sphere";
-    case Kind::kCapsule: return "capsule";
-    case Kind::kBottle: return "bottle";
-    case Kind::kBowl: return "bowl";
-    case Kind::kCup: return "cup";
+    case Kind::kCylinder:
+      return "cylinder";
+    case Kind::kSphere:
+      return "sphere";
+    case Kind::kCapsule:
+      return "capsule";
+    case Kind::kBottle:
+      return "bottle";
+    case Kind::kBowl:
+      return "bowl";
+    case Kind::kCup:
+      return "cup";
   }
   return "?";
 }
 
 bool RevolvedShape::inside(double rho, double z) const {
   switch (kind_) {
-    case Kind::kCylinder: return rho <= radius_ && z >= 0 && z <= height_;
-    case Kind::kSphere: return std::hypot(rho, z - radius_) <= radius_;
+    case Kind::kCylinder:
+      return rho <= radius_ && z >= 0 && z <= height_;
+    case Kind::kSphere:
+      return std::hypot(rho, z - radius_) <= radius_;
     case Kind::kCapsule: {
       const double zc = std::clamp(z, radius_, height_ - radius_);
       return std::hypot(rho, z - zc) <= radius_;
@@ -193,7 +201,10 @@ TriangleMesh RevolvedShape::tessellate(int segments) const { return profile_.rev
 MugShape::MugShape(double radius, double height, double wall, double handle_radius,
                    double handle_thickness)
     : cup_(RevolvedShape::cup(radius, height, wall)),
-      radius_(radius), height_(height), handle_R_(handle_radius), tube_r_(0.5 * handle_thickness) {}
+      radius_(radius),
+      height_(height),
+      handle_R_(handle_radius),
+      tube_r_(0.5 * handle_thickness) {}
 
 bool MugShape::insideHandle(const Vector3d& q) const {
   if (q.x() < 0) return false;
@@ -253,8 +264,10 @@ TriangleMesh MugShape::tessellate(int segments) const {
     const Vector3f centre(float(c.x()), 0.0f, float(c.z() + handle_R_ * std::sin(u)));
     for (int j = 0; j < minor; ++j) {
       const Vector3f a = torus(u, 2 * M_PI * j / minor), b = torus(u, 2 * M_PI * (j + 1) / minor);
-      if (u < 0) m.addTriangle(centre, b, a);
-      else m.addTriangle(centre, a, b);
+      if (u < 0)
+        m.addTriangle(centre, b, a);
+      else
+        m.addTriangle(centre, a, b);
     }
   }
   return m;

@@ -82,8 +82,8 @@ Eigen::Vector3d albedo(const Material& m, const Eigen::Vector3d& p) {
       break;
     case TextureKind::kChecker: {
       const double cell = 0.02;
-      const int parity = int(std::floor(p.x() / cell) + std::floor(p.y() / cell) +
-                             std::floor(p.z() / cell)) & 1;
+      const int parity =
+          int(std::floor(p.x() / cell) + std::floor(p.y() / cell) + std::floor(p.z() / cell)) & 1;
       mix = parity;
       break;
     }

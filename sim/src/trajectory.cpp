@@ -16,7 +16,8 @@ Eigen::Vector3d workspaceTarget(const Scene& scene) {
 }
 }  // namespace
 
-std::vector<Eigen::Isometry3d> wristTrajectory(const Scene& scene, const WristTrajectoryOptions& o) {
+std::vector<Eigen::Isometry3d> wristTrajectory(const Scene& scene,
+                                               const WristTrajectoryOptions& o) {
   std::mt19937_64 rng(o.seed);
   std::uniform_real_distribution<double> u01(0.0, 1.0);
   const Eigen::Vector3d centre = workspaceTarget(scene);
@@ -34,8 +35,8 @@ std::vector<Eigen::Isometry3d> wristTrajectory(const Scene& scene, const WristTr
     const double azimuth = n * golden + 0.3 * (u01(rng) - 0.5);
     const double distance = o.min_distance_m + (o.max_distance_m - o.min_distance_m) * u01(rng);
     const Eigen::Vector3d target =
-        centre + Eigen::Vector3d((u01(rng) - 0.5) * 1.2 * half.x(), (u01(rng) - 0.5) * 1.2 * half.y(),
-                                 (u01(rng) - 0.5) * 0.05);
+        centre + Eigen::Vector3d((u01(rng) - 0.5) * 1.2 * half.x(),
+                                 (u01(rng) - 0.5) * 1.2 * half.y(), (u01(rng) - 0.5) * 0.05);
     const Eigen::Vector3d eye =
         target + distance * Eigen::Vector3d(std::cos(elevation) * std::cos(azimuth),
                                             std::cos(elevation) * std::sin(azimuth),

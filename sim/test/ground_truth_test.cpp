@@ -18,7 +18,7 @@ TEST(GroundTruth, TableIsASolidBox) {
   EXPECT_NEAR(gt.signedDistance({0.5, 0, 0.1}), 0.1, 1e-12);
   EXPECT_NEAR(gt.signedDistance({0.5, 0, -0.01}), -0.01, 1e-12);
   EXPECT_NEAR(gt.signedDistance({0.5, 0, -0.03}), -0.01, 1e-12);  // nearer the underside
-  EXPECT_NEAR(gt.signedDistance({1.2, 0, 0.0}), 0.1, 1e-12);       // beside the far edge
+  EXPECT_NEAR(gt.signedDistance({1.2, 0, 0.0}), 0.1, 1e-12);      // beside the far edge
 }
 
 TEST(GroundTruth, UnionOfObjectsIsTheMinimumOutside) {

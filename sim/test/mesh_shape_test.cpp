@@ -22,7 +22,8 @@ std::string base64(const std::string& bytes) {
   std::string out;
   size_t i = 0;
   for (; i + 2 < bytes.size(); i += 3) {
-    const uint32_t v = (uint8_t(bytes[i]) << 16) | (uint8_t(bytes[i + 1]) << 8) | uint8_t(bytes[i + 2]);
+    const uint32_t v =
+        (uint8_t(bytes[i]) << 16) | (uint8_t(bytes[i + 1]) << 8) | uint8_t(bytes[i + 2]);
     for (int s = 18; s >= 0; s -= 6) out += t[(v >> s) & 63];
   }
   if (i < bytes.size()) {
@@ -43,18 +44,20 @@ std::filesystem::path writeBox(const TriangleMesh& m, const std::string& ext) {
   std::ofstream f(path, std::ios::binary);
   if (ext == "obj") {
     for (const auto& v : m.vertices) f << "v " << v.x() << " " << v.y() << " " << v.z() << "\n";
-    for (const auto& t : m.triangles) f << "f " << t[0] + 1 << " " << t[1] + 1 << " " << t[2] + 1 << "\n";
+    for (const auto& t : m.triangles)
+      f << "f " << t[0] + 1 << " " << t[1] + 1 << " " << t[2] + 1 << "\n";
   } else if (ext == "ply") {
     f << "ply\nformat ascii 1.0\nelement vertex " << m.vertices.size()
-      << "\nproperty float x\nproperty float y\nproperty float z\nelement face " << m.triangles.size()
-      << "\nproperty list uchar int vertex_indices\nend_header\n";
+      << "\nproperty float x\nproperty float y\nproperty float z\nelement face "
+      << m.triangles.size() << "\nproperty list uchar int vertex_indices\nend_header\n";
     for (const auto& v : m.vertices) f << v.x() << " " << v.y() << " " << v.z() << "\n";
     for (const auto& t : m.triangles) f << "3 " << t[0] << " " << t[1] << " " << t[2] << "\n";
   } else if (ext == "stl") {
     f << "solid box\n";
     for (const auto& t : m.triangles) {
-      const Eigen::Vector3f n =
-          (m.vertices[t[1]] - m.vertices[t[0]]).cross(m.vertices[t[2]] - m.vertices[t[0]]).normalized();
+      const Eigen::Vector3f n = (m.vertices[t[1]] - m.vertices[t[0]])
+                                    .cross(m.vertices[t[2]] - m.vertices[t[0]])
+                                    .normalized();
       f << "facet normal " << n.x() << " " << n.y() << " " << n.z() << "\nouter loop\n";
       for (int k = 0; k < 3; ++k)
         f << "vertex " << m.vertices[t[k]].x() << " " << m.vertices[t[k]].y() << " "
@@ -79,7 +82,8 @@ std::filesystem::path writeBox(const TriangleMesh& m, const std::string& ext) {
     f << R"({"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
       "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}],
       "buffers": [{"byteLength": )"
-      << bin.size() << R"(, "uri": "data:application/octet-stream;base64,)" << base64(bin) << R"("}],
+      << bin.size() << R"(, "uri": "data:application/octet-stream;base64,)" << base64(bin)
+      << R"("}],
       "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": )"
       << vbytes << R"(, "target": 34962}, {"buffer": 0, "byteOffset": )" << vbytes
       << R"(, "byteLength": )" << bin.size() - vbytes << R"(, "target": 34963}],

@@ -61,7 +61,7 @@ TEST_F(MetricsOnBundledScene, ShiftByOneCentimetre) {
   EXPECT_NEAR(collisions, double(expected), double(ambiguous) + 1e-6);
   EXPECT_EQ(m.occupied_points, occupied);
   // The accuracy curve steps from 0 to 1 at the 1 cm threshold.
-  EXPECT_LT(m.accuracy_curve[8].share, 0.01);  // 0.9 cm
+  EXPECT_LT(m.accuracy_curve[8].share, 0.01);   // 0.9 cm
   EXPECT_GT(m.accuracy_curve[10].share, 0.99);  // 1.1 cm
 }
 

@@ -78,7 +78,8 @@ TEST(ScanRender, PosesReprojectAKnownPointOntoWhereItWasRendered) {
     const Vector3d p_cam = f.T_base_camera.inverse() * X;
     ASSERT_GT(p_cam.z(), 0);
     const Eigen::Vector2d expected = d.intrinsics.project(p_cam);
-    if (expected.x() < 20 || expected.y() < 20 || expected.x() > 300 || expected.y() > 220) continue;
+    if (expected.x() < 20 || expected.y() < 20 || expected.x() > 300 || expected.y() > 220)
+      continue;
     const cv::Mat img = cv::imread((dir / f.file_path).string());  // BGR
     ASSERT_FALSE(img.empty());
     double su = 0, sv = 0, n = 0;
@@ -117,7 +118,8 @@ TEST(ScanRender, DepthPngsAreMillimetresOfTheRenderedDepth) {
     const RenderedView view = renderer.render(d.intrinsics, f.T_base_camera);
     for (int v = 0; v < mm.rows; ++v)
       for (int u = 0; u < mm.cols; ++u)
-        ASSERT_NEAR(mm.at<uint16_t>(v, u) * d.integer_depth_scale, view.depth_m.at<float>(v, u), 6e-4);
+        ASSERT_NEAR(mm.at<uint16_t>(v, u) * d.integer_depth_scale, view.depth_m.at<float>(v, u),
+                    6e-4);
   }
 }
 
@@ -147,8 +149,9 @@ TEST(ScanRender, SameSeedSameFilesAndRealisticPoseErrors) {
   EXPECT_LT(sa.mean_rotation_error_deg, 0.4);
   const ScanDataset noisy = readTransformsJson(a / "transforms.json");
   const ScanDataset exact = readTransformsJson(a / "transforms_true.json");
-  const double dt = (noisy.frames[0].T_base_camera.translation() -
-                     exact.frames[0].T_base_camera.translation()).norm();
+  const double dt =
+      (noisy.frames[0].T_base_camera.translation() - exact.frames[0].T_base_camera.translation())
+          .norm();
   EXPECT_GT(dt, 1e-5);
   EXPECT_LT(dt, 0.01);
   // A different seed gives a different scan.
@@ -171,8 +174,8 @@ TEST(BundledScene1, TheSoupCanIsPartlyHiddenFromTheRobotSide) {
   o.shadows = false;
   const CameraIntrinsics k = CameraIntrinsics::fromFov(160, 120, 60);
   // A wrist camera above the front of the table, looking down across the cracker box at the can.
-  const Eigen::Isometry3d T = lookAt({0.3, 0.0, 0.6}, full.objects[size_t(can)].T_base_object *
-                                                           Vector3d(0, 0, 0.05));
+  const Eigen::Isometry3d T =
+      lookAt({0.3, 0.0, 0.6}, full.objects[size_t(can)].T_base_object * Vector3d(0, 0, 0.05));
   auto pixels = [&](const Scene& s, int id) {
     const Renderer r(s, o);
     const RenderedView v = r.render(k, T);

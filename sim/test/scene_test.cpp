@@ -89,8 +89,7 @@ TEST_P(BadScene, FailsNamingThePathAndTheProblem) {
 INSTANTIATE_TEST_SUITE_P(
     Errors, BadScene,
     ::testing::Values(
-        BadCase{"wrong_format",
-                R"({"format": "ngpmpc-scene/2", "table": {}, "workspace": {}})",
+        BadCase{"wrong_format", R"({"format": "ngpmpc-scene/2", "table": {}, "workspace": {}})",
                 "format: must be \"ngpmpc-scene/1\" (got \"ngpmpc-scene/2\")"},
         BadCase{"no_format", R"({"table": {}})", "format: missing required field"},
         BadCase{"missing_table_field",
@@ -117,43 +116,53 @@ INSTANTIATE_TEST_SUITE_P(
                 test::sceneJson(R"([{"shape": {"type": "sphere", "radius": 0.01}}])"),
                 "objects[0].position: missing required field"},
         BadCase{"short_position",
-                test::sceneJson(R"([{"shape": {"type": "sphere", "radius": 0.01}, "position": [1, 2]}])"),
+                test::sceneJson(
+                    R"([{"shape": {"type": "sphere", "radius": 0.01}, "position": [1, 2]}])"),
                 "objects[0].position: must be an array of 3 numbers"},
         BadCase{"unknown_texture",
-                test::sceneJson(R"([{"shape": {"type": "sphere", "radius": 0.01}, "position": [0.5, 0, 0],
+                test::sceneJson(
+                    R"([{"shape": {"type": "sphere", "radius": 0.01}, "position": [0.5, 0, 0],
                     "material": {"texture": "marble"}}])"),
                 "objects[0].material.texture: unknown texture \"marble\""},
         BadCase{"colour_out_of_range",
-                test::sceneJson(R"([{"shape": {"type": "sphere", "radius": 0.01}, "position": [0.5, 0, 0],
+                test::sceneJson(
+                    R"([{"shape": {"type": "sphere", "radius": 0.01}, "position": [0.5, 0, 0],
                     "material": {"color": [0.5, 1.5, 0]}}])"),
                 "objects[0].material.color[1]: must be in [0, 1]"},
         BadCase{"capsule_too_short",
                 test::sceneJson(R"([{"shape": {"type": "capsule", "radius": 0.05, "height": 0.08},
                     "position": [0.5, 0, 0]}])"),
                 "objects[0].shape.height: must be >= 2 * radius"},
-        BadCase{"bottle_z_not_increasing",
-                test::sceneJson(R"([{"shape": {"type": "bottle", "profile": [[0.02, 0], [0.03, 0.1], [0.02, 0.05]]},
+        BadCase{
+            "bottle_z_not_increasing",
+            test::sceneJson(
+                R"([{"shape": {"type": "bottle", "profile": [[0.02, 0], [0.03, 0.1], [0.02, 0.05]]},
                     "position": [0.5, 0, 0]}])"),
-                "objects[0].shape.profile[2][1]: z must increase strictly"},
+            "objects[0].shape.profile[2][1]: z must increase strictly"},
         BadCase{"mug_wall_too_thick",
-                test::sceneJson(R"([{"shape": {"type": "mug", "radius": 0.04, "height": 0.1, "wall": 0.05,
+                test::sceneJson(
+                    R"([{"shape": {"type": "mug", "radius": 0.04, "height": 0.1, "wall": 0.05,
                     "handle": {"radius": 0.03, "thickness": 0.01}}, "position": [0.5, 0, 0]}])"),
                 "objects[0].shape.wall: must be < radius"},
         BadCase{"mug_without_handle",
-                test::sceneJson(R"([{"shape": {"type": "mug", "radius": 0.04, "height": 0.1, "wall": 0.005},
+                test::sceneJson(
+                    R"([{"shape": {"type": "mug", "radius": 0.04, "height": 0.1, "wall": 0.005},
                     "position": [0.5, 0, 0]}])"),
                 "objects[0].shape.handle: missing required field"},
         BadCase{"bowl_too_tall",
-                test::sceneJson(R"([{"shape": {"type": "bowl", "radius": 0.05, "height": 0.06, "wall": 0.005},
+                test::sceneJson(
+                    R"([{"shape": {"type": "bowl", "radius": 0.05, "height": 0.06, "wall": 0.005},
                     "position": [0.5, 0, 0]}])"),
                 "objects[0].shape.height: must be <= radius"},
-        BadCase{"empty_workspace",
-                R"({"format": "ngpmpc-scene/1", "table": {"top_z": 0, "center": [0.5, 0], "size": [1, 1],
+        BadCase{
+            "empty_workspace",
+            R"({"format": "ngpmpc-scene/1", "table": {"top_z": 0, "center": [0.5, 0], "size": [1, 1],
                     "thickness": 0.04}, "workspace": {"min": [0, 0, 0], "max": [1, 0, 1]}})",
-                "workspace.max[1]: must be > min[1]"},
+            "workspace.max[1]: must be > min[1]"},
         BadCase{"not_json", "{\"format\": ", "not valid JSON"},
         BadCase{"string_for_number",
-                test::sceneJson(R"([{"shape": {"type": "sphere", "radius": "big"}, "position": [0.5, 0, 0]}])"),
+                test::sceneJson(
+                    R"([{"shape": {"type": "sphere", "radius": "big"}, "position": [0.5, 0, 0]}])"),
                 "objects[0].shape.radius: must be a number"}),
     [](const ::testing::TestParamInfo<BadCase>& info) { return std::string(info.param.name); });
 
@@ -162,9 +171,10 @@ TEST(SceneReader, MissingFileAndUnreadableMesh) {
   const auto dir = std::filesystem::temp_directory_path() / "ngpmpc_scene_test";
   std::filesystem::create_directories(dir);
   std::ofstream(dir / "garbage.obj") << "this is not a mesh\n";
-  const std::string msg = errorOf(test::sceneJson(R"([{"shape": {"type": "mesh", "path": "garbage.obj"},
+  const std::string msg =
+      errorOf(test::sceneJson(R"([{"shape": {"type": "mesh", "path": "garbage.obj"},
       "position": [0.5, 0, 0]}])"),
-                                  dir);
+              dir);
   EXPECT_NE(msg.find("objects[0].shape.path: "), std::string::npos) << msg;
   EXPECT_NE(msg.find("garbage.obj"), std::string::npos) << msg;
 }

@@ -122,7 +122,9 @@ struct Reference {
                               const Vector3d& c) {
     const Vector3d n = (b - a).cross(c - a).normalized();
     const Vector3d q = p - n * n.dot(p - a);
-    auto inside = [&](const Vector3d& u, const Vector3d& v) { return n.dot((v - u).cross(q - u)) >= 0; };
+    auto inside = [&](const Vector3d& u, const Vector3d& v) {
+      return n.dot((v - u).cross(q - u)) >= 0;
+    };
     if (inside(a, b) && inside(b, c) && inside(c, a)) return (p - q).norm();
     auto seg = [&](const Vector3d& u, const Vector3d& v) {
       const double t = std::clamp((p - u).dot(v - u) / (v - u).squaredNorm(), 0.0, 1.0);
@@ -186,17 +188,18 @@ INSTANTIATE_TEST_SUITE_P(
         ShapeCase{"cylinder", std::make_shared<RevolvedShape>(RevolvedShape::cylinder(0.03, 0.1))},
         ShapeCase{"sphere", std::make_shared<RevolvedShape>(RevolvedShape::sphere(0.04))},
         ShapeCase{"capsule", std::make_shared<RevolvedShape>(RevolvedShape::capsule(0.02, 0.1))},
-        ShapeCase{"bottle", std::make_shared<RevolvedShape>(RevolvedShape::bottle(
-                                {{0.03, 0.0}, {0.035, 0.02}, {0.035, 0.1}, {0.012, 0.14}, {0.012, 0.16}}))},
+        ShapeCase{"bottle",
+                  std::make_shared<RevolvedShape>(RevolvedShape::bottle(
+                      {{0.03, 0.0}, {0.035, 0.02}, {0.035, 0.1}, {0.012, 0.14}, {0.012, 0.16}}))},
         ShapeCase{"bowl", std::make_shared<RevolvedShape>(RevolvedShape::bowl(0.06, 0.045, 0.006))},
         ShapeCase{"mug", std::make_shared<MugShape>(0.04, 0.09, 0.006, 0.028, 0.01)}),
     [](const ::testing::TestParamInfo<ShapeCase>& info) { return std::string(info.param.name); });
 
 TEST(Bowl, CavityIsOutsideShellIsInside) {
   const RevolvedShape bowl = RevolvedShape::bowl(0.08, 0.06, 0.006);
-  EXPECT_GT(bowl.signedDistance(Vector3d(0, 0, 0.03), false), 0);          // in the cavity
+  EXPECT_GT(bowl.signedDistance(Vector3d(0, 0, 0.03), false), 0);                 // in the cavity
   EXPECT_NEAR(bowl.signedDistance(Vector3d(0, 0, 0.003), false), -0.003, 1e-12);  // bottom shell
-  EXPECT_GT(bowl.signedDistance(Vector3d(0, 0, 0.07), false), 0);          // above the rim
+  EXPECT_GT(bowl.signedDistance(Vector3d(0, 0, 0.07), false), 0);                 // above the rim
 }
 
 TEST(OpenBase, OnlyChangesInsideDepthNearTheBase) {

@@ -27,8 +27,10 @@ TEST(Texture, EveryKindIsDeterministicInRangeAndVaries) {
       max_red = std::max(max_red, c.x());
     }
     // Patterned textures mix the two colours; plain only carries the fine grain.
-    if (m.texture == TextureKind::kPlain) EXPECT_LT(max_red - min_red, 0.2) << name;
-    else EXPECT_GT(max_red - min_red, 0.4) << name;
+    if (m.texture == TextureKind::kPlain)
+      EXPECT_LT(max_red - min_red, 0.2) << name;
+    else
+      EXPECT_GT(max_red - min_red, 0.4) << name;
   }
   TextureKind k;
   EXPECT_FALSE(parseTexture("marble", &k));

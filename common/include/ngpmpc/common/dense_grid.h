@@ -27,9 +27,7 @@ struct GridSpec {
                            double voxel_m);
 
   int64_t size() const { return int64_t(dims.x()) * dims.y() * dims.z(); }
-  int64_t index(int i, int j, int k) const {
-    return (int64_t(i) * dims.y() + j) * dims.z() + k;
-  }
+  int64_t index(int i, int j, int k) const { return (int64_t(i) * dims.y() + j) * dims.z() + k; }
   Eigen::Vector3d point(int i, int j, int k) const {
     return origin_m + Eigen::Vector3d(i, j, k).cwiseProduct(voxel_size_m);
   }

@@ -22,7 +22,7 @@ struct ScanFrame {
 struct ScanDataset {
   CameraIntrinsics intrinsics;
   std::vector<ScanFrame> frames;
-  double integer_depth_scale = 0.001;  ///< metres per depth-PNG unit
+  double integer_depth_scale = 0.001;               ///< metres per depth-PNG unit
   nlohmann::json extra = nlohmann::json::object();  ///< the "ngpmpc" block
 };
 

@@ -18,10 +18,10 @@ struct AccuracyPoint {
 };
 
 struct EsdfMetrics {
-  int64_t points = 0;                 ///< samples of the metric grid
-  int64_t occupied_points = 0;        ///< with g < 0
-  int64_t near_surface_points = 0;    ///< with |g| <= 5 cm (the L1 population)
-  int64_t uncovered_points = 0;       ///< outside the predicted grid (p = +inf)
+  int64_t points = 0;               ///< samples of the metric grid
+  int64_t occupied_points = 0;      ///< with g < 0
+  int64_t near_surface_points = 0;  ///< with |g| <= 5 cm (the L1 population)
+  int64_t uncovered_points = 0;     ///< outside the predicted grid (p = +inf)
   int64_t uncovered_near_surface = 0;
   double collision_pct = 0;
   double misclassification_pct = 0;

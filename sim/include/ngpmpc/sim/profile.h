@@ -17,8 +17,9 @@ struct ProfileElement {
   Eigen::Vector2d a, b;  ///< segment end points (rho, z)
   Eigen::Vector2d centre;
   double radius = 0.0;
-  double angle0 = 0.0, angle1 = 0.0;  ///< arc from angle0 to angle1 (radians, in [-pi, pi]; either order)
-  bool base = false;  ///< part of the base face on z = 0 (ignored inside with open_base)
+  double angle0 = 0.0,
+         angle1 = 0.0;  ///< arc from angle0 to angle1 (radians, in [-pi, pi]; either order)
+  bool base = false;    ///< part of the base face on z = 0 (ignored inside with open_base)
 
   static ProfileElement segment(const Eigen::Vector2d& a, const Eigen::Vector2d& b,
                                 bool base = false);

@@ -18,16 +18,17 @@ namespace ngpmpc::sim {
 struct RenderOptions {
   int samples_per_pixel = 4;  ///< a square number: stratified n x n samples for colour
   bool shadows = true;
-  int segments = 256;         ///< tessellation of curved shapes (facets per full circle)
+  int segments = 256;  ///< tessellation of curved shapes (facets per full circle)
   Eigen::Vector3d light_direction{-0.35, 0.25, 1.0};  ///< towards the key light (base frame)
   double light_intensity = 0.85;
   double ambient = 0.3;
 };
 
 struct RenderedView {
-  cv::Mat rgb;        ///< CV_32FC3, linear RGB in [0, 1], channel order R, G, B
-  cv::Mat depth_m;    ///< CV_32F, z-depth along the optical axis of the pixel-centre ray; 0 = miss
-  cv::Mat object_id;  ///< CV_32S, scene object index at the pixel centre; -1 table, -2 room, -3 none
+  cv::Mat rgb;      ///< CV_32FC3, linear RGB in [0, 1], channel order R, G, B
+  cv::Mat depth_m;  ///< CV_32F, z-depth along the optical axis of the pixel-centre ray; 0 = miss
+  cv::Mat
+      object_id;  ///< CV_32S, scene object index at the pixel centre; -1 table, -2 room, -3 none
 };
 
 struct RayHit {

@@ -30,7 +30,7 @@ class WindingNumber {
   struct Node {
     Eigen::Vector3d centre, area_normal;  // area-weighted centroid and sum of area vectors
     double radius = 0;
-    int first = 0, count = 0;  // leaf triangle range, or
+    int first = 0, count = 0;   // leaf triangle range, or
     int left = -1, right = -1;  // children
   };
   int build(int first, int count);
