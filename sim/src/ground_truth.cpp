@@ -2,6 +2,9 @@
 
 #include <tbb/parallel_for.h>
 
+#include <algorithm>
+#include <array>
+
 #include "ngpmpc/common/progress.h"
 
 namespace ngpmpc::sim {
@@ -17,13 +20,25 @@ double GroundTruth::tableDistance(const Eigen::Vector3d& p) const {
 
 double GroundTruth::signedDistance(const Eigen::Vector3d& p) const {
   double best = tableDistance(p);
-  for (const SceneObject& o : scene_.objects) {
-    // A solid whose bounds are farther away than the current answer cannot lower it.
-    const double to_bounds = o.bounds_base.exteriorDistance(p);
-    if (to_bounds > 0 && to_bounds >= best) continue;
-    const Eigen::Vector3d p_object = o.T_base_object.inverse() * p;
-    best = std::min(best, o.shape->signedDistance(p_object, /*open_base=*/o.on_table));
-  }
+  // Visit objects nearest bounds first: the answer then shrinks early and a solid whose bounds
+  // are farther away than it cannot lower it, which spares most mesh queries.
+  constexpr size_t kSorted = 64;
+  const size_t n = scene_.objects.size();
+  std::array<std::pair<double, uint32_t>, kSorted> order;
+  const size_t m = std::min(n, kSorted);
+  for (size_t i = 0; i < m; ++i)
+    order[i] = {scene_.objects[i].bounds_base.exteriorDistance(p), uint32_t(i)};
+  std::sort(order.begin(), order.begin() + m);
+  auto visit = [&](size_t i, double to_bounds) {
+    if (to_bounds > 0 && to_bounds >= best) return false;
+    const SceneObject& o = scene_.objects[i];
+    best = std::min(best, o.shape->signedDistance(o.T_base_object.inverse() * p,
+                                                  /*open_base=*/o.on_table, /*bound=*/best));
+    return true;
+  };
+  for (size_t k = 0; k < m; ++k)
+    if (!visit(order[k].second, order[k].first) && order[k].first > 0) break;
+  for (size_t i = m; i < n; ++i) visit(i, scene_.objects[i].bounds_base.exteriorDistance(p));
   return best;
 }
 

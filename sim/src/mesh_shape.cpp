@@ -149,9 +149,14 @@ double MeshShape::unsignedDistance(const Vector3d& p, bool skip_base, double max
   return q.best;
 }
 
-double MeshShape::signedDistance(const Vector3d& p, bool open_base) const {
-  const bool inside = bounds_.exteriorDistance(p) == 0.0 && winding_(p) > 0.5;
-  const double d = unsignedDistance(p, inside && open_base, std::numeric_limits<double>::max());
+double MeshShape::signedDistance(const Vector3d& p, bool open_base, double bound) const {
+  const double to_bounds = bounds_.exteriorDistance(p);
+  const bool inside = to_bounds == 0.0 && winding_.inside(p);
+  // Every surface point lies in the bounds, so none is farther than this: a finite first
+  // radius keeps Embree from visiting the whole mesh before the radius shrinks.
+  double radius = to_bounds + bounds_.sizes().norm();
+  if (!inside) radius = std::min(radius, bound);
+  const double d = unsignedDistance(p, inside && open_base, radius);
   return inside ? -d : d;
 }
 

@@ -101,6 +101,8 @@ void plotSdfSlice(const GroundTruth& truth, const DenseGrid& prediction,
   colourField(pred, range_m).copyTo(img(cv::Rect(2 * pad + cols, pad, cols, rows)));
   text(img, "ground truth", {pad, pad - 10});
   text(img, "prediction", {2 * pad + cols, pad - 10});
+  text(img, cv::format("z = %.3f m (%.0f cm above the table)", z, 100 * height),
+       {pad + cols / 2 + 40, pad - 10});
   // Colour bar.
   cv::Mat ramp(1, 2 * cols + pad, CV_32F);
   for (int c = 0; c < ramp.cols; ++c)
@@ -113,8 +115,6 @@ void plotSdfSlice(const GroundTruth& truth, const DenseGrid& prediction,
   text(img, cv::format("%.0f cm", -100 * range_m), {pad, label_y});
   text(img, "0", {pad + ramp.cols / 2 - 4, label_y});
   text(img, cv::format("+%.0f cm", 100 * range_m), {pad + ramp.cols - 45, label_y});
-  text(img, cv::format("z = %.3f m (%.0f cm above the table)", z, 100 * height),
-       {pad + ramp.cols / 2 + 40, label_y});
   write(png, img);
 }
 

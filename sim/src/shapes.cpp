@@ -17,7 +17,7 @@ double rhoOf(const Vector3d& p) { return std::hypot(p.x(), p.y()); }
 
 BoxShape::BoxShape(const Vector3d& size) : half_(0.5 * size) {}
 
-double BoxShape::signedDistance(const Vector3d& p, bool open_base) const {
+double BoxShape::signedDistance(const Vector3d& p, bool open_base, double) const {
   const Vector3d c(0, 0, half_.z());
   const Vector3d q = (p - c).cwiseAbs() - half_;
   const double outside = q.cwiseMax(0.0).norm();
@@ -183,7 +183,7 @@ bool RevolvedShape::inside(double rho, double z) const {
   return false;
 }
 
-double RevolvedShape::signedDistance(const Vector3d& p, bool open_base) const {
+double RevolvedShape::signedDistance(const Vector3d& p, bool open_base, double) const {
   const double rho = rhoOf(p);
   const bool in = inside(rho, p.z());
   const double d = profile_.distance({rho, p.z()}, open_base && in);
@@ -229,7 +229,7 @@ double MugShape::handleDistance(const Vector3d& q) const {
   return best;
 }
 
-double MugShape::signedDistance(const Vector3d& p, bool open_base) const {
+double MugShape::signedDistance(const Vector3d& p, bool open_base, double) const {
   const double rho = rhoOf(p);
   const Vector3d q = p - Vector3d(radius_, 0, 0.5 * height_);
   const bool in = cup_.inside(rho, p.z()) || insideHandle(q);

@@ -74,22 +74,28 @@ double WindingNumber::solidAngle(int t, const Eigen::Vector3d& p) const {
   return 2.0 * std::atan2(det, den);
 }
 
-double WindingNumber::evaluate(int index, const Eigen::Vector3d& p) const {
+double WindingNumber::evaluate(int index, const Eigen::Vector3d& p, double beta) const {
   const Node& node = nodes_[index];
   const Eigen::Vector3d d = node.centre - p;
   const double dist = d.norm();
-  if (dist > beta_ * node.radius) return node.area_normal.dot(d) / (dist * dist * dist);
+  if (dist > beta * node.radius) return node.area_normal.dot(d) / (dist * dist * dist);
   if (node.left < 0) {
     double sum = 0;
     for (int n = node.first; n < node.first + node.count; ++n) sum += solidAngle(order_[n], p);
     return sum;
   }
-  return evaluate(node.left, p) + evaluate(node.right, p);
+  return evaluate(node.left, p, beta) + evaluate(node.right, p, beta);
 }
 
-double WindingNumber::operator()(const Eigen::Vector3d& p) const {
+double WindingNumber::evaluate(const Eigen::Vector3d& p, double beta) const {
   if (nodes_.empty()) return 0.0;
-  return evaluate(0, p) / (4.0 * M_PI);
+  return evaluate(0, p, beta) / (4.0 * M_PI);
+}
+
+bool WindingNumber::inside(const Eigen::Vector3d& p) const {
+  const double coarse = evaluate(p, 2.0);
+  if (std::abs(coarse - 0.5) > 0.2) return coarse > 0.5;
+  return evaluate(p, beta_) > 0.5;
 }
 
 double WindingNumber::exact(const Eigen::Vector3d& p) const {

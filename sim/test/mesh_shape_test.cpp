@@ -147,7 +147,11 @@ TEST(WindingNumber, FastMatchesExactOnAScannedMesh) {
   std::uniform_real_distribution<double> u(-0.12, 0.12);
   for (int n = 0; n < 200; ++n) {
     const Vector3d p(u(rng), u(rng), 0.1 + u(rng));
-    ASSERT_NEAR(w(p), w.exact(p), 0.02) << p.transpose();
+    const double exact = w.exact(p);
+    ASSERT_NEAR(w(p), exact, 0.02) << p.transpose();
+    if (std::abs(exact - 0.5) > 0.02) {
+      ASSERT_EQ(w.inside(p), exact > 0.5) << p.transpose();
+    }
   }
 }
 

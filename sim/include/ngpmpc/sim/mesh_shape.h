@@ -26,7 +26,8 @@ class MeshShape final : public Shape {
   MeshShape& operator=(const MeshShape&) = delete;
 
   std::string type() const override { return "mesh"; }
-  double signedDistance(const Eigen::Vector3d& p, bool open_base) const override;
+  double signedDistance(const Eigen::Vector3d& p, bool open_base,
+                        double bound = std::numeric_limits<double>::infinity()) const override;
   Eigen::AlignedBox3d bounds() const override { return bounds_; }
   TriangleMesh tessellate(int) const override { return mesh_; }
 

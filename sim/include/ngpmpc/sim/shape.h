@@ -5,6 +5,7 @@
 
 #include <Eigen/Core>
 #include <Eigen/Geometry>
+#include <limits>
 #include <memory>
 #include <string>
 #include <vector>
@@ -27,7 +28,10 @@ class Shape {
   /// With `open_base`, the base face (the shape's surface on the plane z = 0, where the shape
   /// stands on the table) does not count as surface for points inside the shape: the shape and
   /// the table then form one solid, and the depth inside is measured to the remaining surface.
-  virtual double signedDistance(const Eigen::Vector3d& p, bool open_base = false) const = 0;
+  /// `bound` lets a caller that only needs values below it save work: outside the shape, a
+  /// result >= bound may stand for any true distance >= bound (analytic shapes ignore it).
+  virtual double signedDistance(const Eigen::Vector3d& p, bool open_base = false,
+                                double bound = std::numeric_limits<double>::infinity()) const = 0;
 
   /// Axis-aligned bounds of the solid in the object frame.
   virtual Eigen::AlignedBox3d bounds() const = 0;

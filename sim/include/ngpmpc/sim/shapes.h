@@ -14,7 +14,8 @@ class BoxShape final : public Shape {
  public:
   explicit BoxShape(const Eigen::Vector3d& size);
   std::string type() const override { return "box"; }
-  double signedDistance(const Eigen::Vector3d& p, bool open_base) const override;
+  double signedDistance(const Eigen::Vector3d& p, bool open_base,
+                        double bound = std::numeric_limits<double>::infinity()) const override;
   Eigen::AlignedBox3d bounds() const override;
   TriangleMesh tessellate(int segments) const override;
 
@@ -37,7 +38,8 @@ class RevolvedShape final : public Shape {
   static RevolvedShape cup(double radius, double height, double wall);
 
   std::string type() const override;
-  double signedDistance(const Eigen::Vector3d& p, bool open_base) const override;
+  double signedDistance(const Eigen::Vector3d& p, bool open_base,
+                        double bound = std::numeric_limits<double>::infinity()) const override;
   Eigen::AlignedBox3d bounds() const override;
   TriangleMesh tessellate(int segments) const override;
   bool inside(double rho, double z) const;
@@ -58,7 +60,8 @@ class MugShape final : public Shape {
   MugShape(double radius, double height, double wall, double handle_radius,
            double handle_thickness);
   std::string type() const override { return "mug"; }
-  double signedDistance(const Eigen::Vector3d& p, bool open_base) const override;
+  double signedDistance(const Eigen::Vector3d& p, bool open_base,
+                        double bound = std::numeric_limits<double>::infinity()) const override;
   Eigen::AlignedBox3d bounds() const override;
   TriangleMesh tessellate(int segments) const override;
 

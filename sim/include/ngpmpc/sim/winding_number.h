@@ -22,7 +22,12 @@ class WindingNumber {
   /// 1.1 and 2.1 us a query. 4 keeps the inside test far from its 0.5 threshold.
   explicit WindingNumber(const TriangleMesh& mesh, double beta = 4.0);
   /// Winding number at p: about 1 inside an outward-oriented closed surface, 0 outside.
-  double operator()(const Eigen::Vector3d& p) const;
+  double operator()(const Eigen::Vector3d& p) const { return evaluate(p, beta_); }
+  /// Winding number at p with the far-field ratio `beta`.
+  double evaluate(const Eigen::Vector3d& p, double beta) const;
+  /// p is inside (winding number above 0.5). A coarse evaluation (beta 2, error below 0.06
+  /// as measured above) decides when it is clearly away from 0.5; otherwise the accurate one.
+  bool inside(const Eigen::Vector3d& p) const;
   /// The exact sum over every triangle (the slow reference the fast version is tested against).
   double exact(const Eigen::Vector3d& p) const;
 
@@ -35,7 +40,7 @@ class WindingNumber {
   };
   int build(int first, int count);
   double solidAngle(int tri, const Eigen::Vector3d& p) const;
-  double evaluate(int node, const Eigen::Vector3d& p) const;
+  double evaluate(int node, const Eigen::Vector3d& p, double beta) const;
 
   std::vector<Eigen::Vector3d> v0_, v1_, v2_;
   std::vector<int> order_;
