@@ -14,5 +14,7 @@ Runner addRenderCommand(CLI::App& app);
 Runner addGtEsdfCommand(CLI::App& app);
 Runner addEvalEsdfCommand(CLI::App& app);
 Runner addDemoCommand(CLI::App& app);
+Runner addFitSpheresCommand(CLI::App& app);
+Runner addEvalControlCommand(CLI::App& app);
 
 }  // namespace ngpmpc::cli

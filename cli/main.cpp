@@ -29,6 +29,8 @@ int main(int argc, char** argv) {
   add(&ngpmpc::cli::addGtEsdfCommand);
   add(&ngpmpc::cli::addEvalEsdfCommand);
   add(&ngpmpc::cli::addDemoCommand);
+  add(&ngpmpc::cli::addFitSpheresCommand);
+  add(&ngpmpc::cli::addEvalControlCommand);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

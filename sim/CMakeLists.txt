@@ -1,4 +1,5 @@
 add_library(ngpmpc_sim STATIC
+  src/control_eval.cpp
   src/embree_device.cpp
   src/ground_truth.cpp
   src/mesh_shape.cpp
@@ -9,12 +10,13 @@ add_library(ngpmpc_sim STATIC
   src/scan_render.cpp
   src/scene.cpp
   src/shapes.cpp
+  src/simulated_arm.cpp
   src/texture.cpp
   src/trajectory.cpp
   src/winding_number.cpp)
 target_include_directories(ngpmpc_sim PUBLIC include)
 target_link_libraries(ngpmpc_sim
-  PUBLIC ngpmpc_common Eigen3::Eigen nlohmann_json::nlohmann_json embree opencv_core
+  PUBLIC ngpmpc_common ngpmpc_robot Eigen3::Eigen nlohmann_json::nlohmann_json embree opencv_core
   PRIVATE TBB::tbb assimp::assimp opencv_imgproc opencv_imgcodecs)
 ngpmpc_target_defaults(ngpmpc_sim)
 

@@ -1,0 +1,23 @@
+find_package(urdfdom REQUIRED)
+find_package(yaml-cpp REQUIRED)
+
+add_library(ngpmpc_robot STATIC
+  src/esdf_map.cpp
+  src/ik.cpp
+  src/mppi.cpp
+  src/reach.cpp
+  src/robot_model.cpp
+  src/sphere_fit.cpp)
+target_include_directories(ngpmpc_robot PUBLIC include PRIVATE ${urdfdom_INCLUDE_DIRS})
+target_link_libraries(ngpmpc_robot PUBLIC ngpmpc_common Eigen3::Eigen
+                                   PRIVATE ${urdfdom_LIBRARIES} yaml-cpp TBB::tbb)
+target_compile_definitions(ngpmpc_robot PRIVATE
+  NGPMPC_ROBOTS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/robots")
+ngpmpc_target_defaults(ngpmpc_robot)
+
+if(NGPMPC_BUILD_TESTS)
+  ngpmpc_add_test(NAME robot_test LABELS unit
+    SOURCES test/robot_model_test.cpp test/esdf_map_test.cpp test/mppi_test.cpp
+    LIBS ngpmpc_robot TBB::tbb)
+  target_compile_definitions(robot_test PRIVATE NGPMPC_ROBOTS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/robots")
+endif()

@@ -1,0 +1,64 @@
+#pragma once
+// Guidance for MPPI over long reaches among tall objects: a purely local controller stalls in
+// front of an object taller than the path between start and goal. The reach is split into
+// lift, travel and descend legs: up to a safe height above the start, across at that height,
+// down onto the goal. MPPI still avoids every obstacle on each leg; the legs only move its goal.
+
+#include <Eigen/Geometry>
+#include <vector>
+
+namespace ngpmpc::robot {
+
+class ReachSequencer {
+ public:
+  /// `safe_z_m`: the height of the travel leg (above every obstacle, for example the
+  /// workspace's top plus the hand's length). A leg ends when the tool is within `switch_m`.
+  ReachSequencer(const Eigen::Isometry3d& T_start, const Eigen::Isometry3d& T_goal, double safe_z_m,
+                 double switch_m = 0.03);
+  /// The goal MPPI should track now, given the tool's position; advances through the legs.
+  const Eigen::Isometry3d& target(const Eigen::Vector3d& tool_position_m);
+  bool onFinalLeg() const { return leg_ + 1 == waypoints_.size(); }
+  size_t leg() const { return leg_; }
+  const std::vector<Eigen::Isometry3d>& waypoints() const { return waypoints_; }
+
+ private:
+  std::vector<Eigen::Isometry3d> waypoints_;
+  size_t leg_ = 0;
+  double switch_m_;
+};
+
+}  // namespace ngpmpc::robot
+
+#include <functional>
+#include <optional>
+
+#include "ngpmpc/robot/robot_model.h"
+
+namespace ngpmpc::robot {
+
+/// A collision-free path in joint space through the legs' waypoints (a small waypoint graph:
+/// each waypoint's IK solutions are tried until the straight joint-space segment to it keeps the
+/// clearance), and a moving reference along it for MPPI: the controller is drawn towards a
+/// point a little ahead of the arm's progress, and MPPI keeps every sphere clear while it goes.
+class JointPathGuide {
+ public:
+  /// `clearance(q)`: the smallest sphere clearance at q by the controller's own map.
+  /// Fails (valid() false) when no waypoint sequence with clear segments is found.
+  JointPathGuide(const RobotModel& model, const Eigen::VectorXd& q_start,
+                 const std::vector<Eigen::Isometry3d>& waypoints,
+                 const std::function<double(const Eigen::VectorXd&)>& clearance, double buffer_m,
+                 uint64_t seed = 1);
+  bool valid() const { return !path_.empty(); }
+  /// The configuration to be drawn towards now, and its tool pose.
+  const Eigen::VectorXd& reference(const Eigen::VectorXd& q);
+  const Eigen::Isometry3d& referencePose() const { return reference_pose_; }
+  const std::vector<Eigen::VectorXd>& path() const { return path_; }
+
+ private:
+  const RobotModel& model_;
+  std::vector<Eigen::VectorXd> path_;
+  size_t progress_ = 0;
+  Eigen::Isometry3d reference_pose_ = Eigen::Isometry3d::Identity();
+};
+
+}  // namespace ngpmpc::robot

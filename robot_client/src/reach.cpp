@@ -1,0 +1,87 @@
+#include "ngpmpc/robot/reach.h"
+
+namespace ngpmpc::robot {
+
+ReachSequencer::ReachSequencer(const Eigen::Isometry3d& start, const Eigen::Isometry3d& goal,
+                               double safe_z, double switch_m)
+    : switch_m_(switch_m) {
+  const double direct = (goal.translation() - start.translation()).head<2>().norm();
+  // Short hops stay low: only lift when the path crosses more than a hand's width.
+  if (direct > 0.06) {
+    Eigen::Isometry3d lift = start, over = goal;
+    lift.translation().z() = std::max(start.translation().z(), safe_z);
+    lift.linear() = goal.linear();
+    over.translation().z() = std::max(goal.translation().z(), safe_z);
+    waypoints_ = {lift, over};
+  }
+  waypoints_.push_back(goal);
+}
+
+const Eigen::Isometry3d& ReachSequencer::target(const Eigen::Vector3d& p) {
+  while (leg_ + 1 < waypoints_.size() && (waypoints_[leg_].translation() - p).norm() < switch_m_)
+    ++leg_;
+  return waypoints_[leg_];
+}
+
+}  // namespace ngpmpc::robot
+
+#include "ngpmpc/robot/ik.h"
+
+namespace ngpmpc::robot {
+namespace {
+constexpr double kStepRad = 0.04;  // joint-space resolution of the path and its checks
+constexpr size_t kLookahead = 6;   // path points ahead of the arm's progress
+}  // namespace
+
+JointPathGuide::JointPathGuide(const RobotModel& model, const Eigen::VectorXd& q_start,
+                               const std::vector<Eigen::Isometry3d>& waypoints,
+                               const std::function<double(const Eigen::VectorXd&)>& clearance,
+                               double buffer_m, uint64_t seed)
+    : model_(model) {
+  auto segmentClear = [&](const Eigen::VectorXd& a, const Eigen::VectorXd& b) {
+    const int n = std::max(1, int(std::ceil((b - a).cwiseAbs().maxCoeff() / kStepRad)));
+    for (int i = 1; i <= n; ++i)
+      if (clearance(a + (b - a) * (double(i) / n)) < buffer_m) return false;
+    return true;
+  };
+  std::vector<Eigen::VectorXd> nodes{q_start};
+  for (size_t w = 0; w < waypoints.size(); ++w) {
+    std::optional<Eigen::VectorXd> found;
+    for (int attempt = 0; attempt < 12 && !found; ++attempt) {
+      IkOptions ik;
+      ik.seed = seed + 7919 * w + attempt;
+      ik.restarts = attempt == 0 ? 0 : 6;  // first from the previous node: the nearest branch
+      found = solveIk(model, waypoints[w], nodes.back(), ik, [&](const Eigen::VectorXd& q) {
+        return clearance(q) >= buffer_m && segmentClear(nodes.back(), q);
+      });
+    }
+    if (!found) return;  // no clear route: the guide is invalid, MPPI goes unguided
+    nodes.push_back(*found);
+  }
+  for (size_t i = 0; i + 1 < nodes.size(); ++i) {
+    const int n =
+        std::max(1, int(std::ceil((nodes[i + 1] - nodes[i]).cwiseAbs().maxCoeff() / kStepRad)));
+    for (int k = 0; k < n; ++k)
+      path_.push_back(nodes[i] + (nodes[i + 1] - nodes[i]) * (double(k) / n));
+  }
+  path_.push_back(nodes.back());
+}
+
+const Eigen::VectorXd& JointPathGuide::reference(const Eigen::VectorXd& q) {
+  // Progress: the nearest path point at or beyond the current progress, within the lookahead.
+  size_t best = progress_;
+  double best_d = (path_[progress_] - q).norm();
+  for (size_t i = progress_; i < std::min(path_.size(), progress_ + 4 * kLookahead); ++i) {
+    const double d = (path_[i] - q).norm();
+    if (d < best_d) {
+      best_d = d;
+      best = i;
+    }
+  }
+  progress_ = best;
+  const Eigen::VectorXd& ref = path_[std::min(path_.size() - 1, progress_ + kLookahead)];
+  reference_pose_ = model_.tipPose(ref);
+  return ref;
+}
+
+}  // namespace ngpmpc::robot
