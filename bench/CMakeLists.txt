@@ -1,5 +1,5 @@
 # Benchmark programs: run them by hand and record results in docs/BENCHMARKS.md.
-foreach(name gt_esdf_bench render_bench)
+foreach(name gt_esdf_bench render_bench mppi_bench)
   add_executable(${name} ${name}.cpp)
   target_link_libraries(${name} PRIVATE ngpmpc_sim TBB::tbb)
   target_compile_definitions(${name} PRIVATE NGPMPC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")

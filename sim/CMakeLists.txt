@@ -28,4 +28,7 @@ if(NGPMPC_BUILD_TESTS)
   # The Table I metrics on the full 6.75 M-point grid of a bundled scene.
   ngpmpc_add_test(NAME sim_metrics_test LABELS slow SOURCES test/metrics_test.cpp
     LIBS ngpmpc_sim TBB::tbb)
+  # Closed-loop control runs (seconds each).
+  ngpmpc_add_test(NAME sim_control_test LABELS slow SOURCES test/control_eval_test.cpp
+    LIBS ngpmpc_sim TBB::tbb)
 endif()

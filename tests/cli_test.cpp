@@ -128,3 +128,39 @@ TEST(Cli, EveryCommandHasHelp) {
 }
 
 }  // namespace
+
+namespace {
+
+TEST(Cli, EvalControlWritesTheTableTwoMetrics) {
+  std::filesystem::create_directories(kOut);
+  const auto vdb = kOut / "gt1_1cm.vdb";
+  Result r = run("gt-esdf " + kScenes + "tabletop-1.json --out " + vdb.string() +
+                 " --voxel 0.01 --padding 0.05");
+  ASSERT_EQ(r.status, 0) << r.output;
+  r = run("eval-control " + kScenes + "tabletop-1.json " + vdb.string() + " --json " +
+          (kOut / "c1.json").string() + " --pairs 1 --particles 128 --steps 300 --plots " +
+          (kOut / "cplots").string());
+  ASSERT_EQ(r.status, 0) << r.output;
+  const nlohmann::json m = readJson(kOut / "c1.json");
+  for (const char* key : {"max_penetration_cm", "goal_error_cm", "success_rate_pct",
+                          "paper_success_rate_pct", "pairs"})
+    EXPECT_TRUE(m.contains(key)) << key;
+  EXPECT_EQ(m["pairs"], 1);
+  EXPECT_EQ(m["runs"].size(), 1u);
+  EXPECT_TRUE(std::filesystem::exists(kOut / "cplots" / "paths.png"));
+  // A robot config without its URDF is refused.
+  r = run("eval-control " + kScenes + "tabletop-1.json " + vdb.string() +
+          " --json x.json --robot-config " + kScenes + "tabletop-1.json");
+  EXPECT_EQ(r.status, 1);
+  EXPECT_NE(r.output.find("--urdf and --robot-config go together"), std::string::npos) << r.output;
+}
+
+TEST(Cli, FitSpheresCoversTheBundledCapsules) {
+  const Result r = run("fit-spheres " + std::string(NGPMPC_SOURCE_DIR) +
+                       "/robot_client/robots/panda/capsules.yaml --gap 0.008");
+  ASSERT_EQ(r.status, 0) << r.output;
+  EXPECT_NE(r.output.find("spheres:"), std::string::npos);
+  EXPECT_NE(r.output.find("panda_hand:"), std::string::npos);
+}
+
+}  // namespace

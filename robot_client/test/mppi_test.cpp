@@ -5,6 +5,7 @@
 #include <fstream>
 
 #include "ngpmpc/robot/mppi.h"
+#include "ngpmpc/robot/reach.h"
 #include "ngpmpc/robot/sphere_fit.h"
 
 namespace ngpmpc::robot {
@@ -192,6 +193,36 @@ TEST(Mppi, RejectsBadOptions) {
   o = MppiOptions();
   o.buffer_m = -0.01;
   EXPECT_THROW(MppiController(panda, map, o), std::invalid_argument);
+}
+
+}  // namespace
+}  // namespace ngpmpc::robot
+
+namespace ngpmpc::robot {
+namespace {
+
+TEST(JointPathGuide, PathKeepsTheClearanceAndEndsAtTheGoal) {
+  const RobotModel panda = RobotModel::panda();
+  const Eigen::AlignedBox3d box(Eigen::Vector3d(0.45, -0.1, 0.0), Eigen::Vector3d(0.55, 0.1, 0.2));
+  const EsdfMap map(boxWorld(box));
+  MppiController c(panda, map, fast());
+  Eigen::VectorXd q_goal(7);
+  q_goal << 0.6, 0.1, 0.0, -2.0, 0.0, 2.1, 0.785;
+  const Eigen::Isometry3d start = panda.tipPose(ready()), goal = panda.tipPose(q_goal);
+  ReachSequencer legs(start, goal, 0.5);
+  ASSERT_EQ(legs.waypoints().size(), 3u);  // lift, travel, descend
+  EXPECT_NEAR(legs.waypoints()[0].translation().z(), 0.5, 1e-12);
+  JointPathGuide guide(
+      panda, ready(), legs.waypoints(), [&](const Eigen::VectorXd& q) { return c.clearance(q); },
+      0.01);
+  ASSERT_TRUE(guide.valid());
+  for (const Eigen::VectorXd& q : guide.path()) EXPECT_GE(c.clearance(q), 0.01);
+  EXPECT_LT((panda.tipPose(guide.path().back()).translation() - goal.translation()).norm(), 1e-3);
+  // The reference moves ahead as the arm follows it.
+  Eigen::VectorXd q = ready();
+  const Eigen::VectorXd first = guide.reference(q);
+  for (int i = 0; i < 20; ++i) q = guide.reference(q);
+  EXPECT_GT((q - first).norm(), 0.1);
 }
 
 }  // namespace
