@@ -25,12 +25,14 @@ const Eigen::Isometry3d& ReachSequencer::target(const Eigen::Vector3d& p) {
 
 }  // namespace ngpmpc::robot
 
+#include <limits>
+
 #include "ngpmpc/robot/ik.h"
 
 namespace ngpmpc::robot {
 namespace {
 constexpr double kStepRad = 0.04;  // joint-space resolution of the path and its checks
-constexpr size_t kLookahead = 6;   // path points ahead of the arm's progress
+constexpr size_t kLookahead = 12;  // path points ahead of the arm's progress
 }  // namespace
 
 JointPathGuide::JointPathGuide(const RobotModel& model, const Eigen::VectorXd& q_start,
@@ -44,16 +46,45 @@ JointPathGuide::JointPathGuide(const RobotModel& model, const Eigen::VectorXd& q
       if (clearance(a + (b - a) * (double(i) / n)) < buffer_m) return false;
     return true;
   };
+  // Dense Cartesian waypoints (every few centimetres along each leg, orientation slerped), each
+  // solved from the previous node: the route then stays on one branch of the arm's redundancy.
+  std::vector<Eigen::Isometry3d> dense;
+  Eigen::Isometry3d from = model.tipPose(q_start);
+  for (const Eigen::Isometry3d& to : waypoints) {
+    const Eigen::Quaterniond qa(from.linear()), qb(to.linear());
+    const double angle = qa.angularDistance(qb);
+    const int n = std::max(1, int(std::ceil(std::max((to.translation() - from.translation()).norm() / 0.04,
+                                                     angle / 0.15))));
+    for (int i = 1; i <= n; ++i) {
+      const double f = double(i) / n;
+      Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+      T.linear() = qa.slerp(f, qb).toRotationMatrix();
+      T.translation() = from.translation() + f * (to.translation() - from.translation());
+      dense.push_back(T);
+    }
+    from = to;
+  }
   std::vector<Eigen::VectorXd> nodes{q_start};
-  for (size_t w = 0; w < waypoints.size(); ++w) {
+  for (size_t w = 0; w < dense.size(); ++w) {
+    // Several IK solutions, the first from the previous node (the nearest branch); keep the one
+    // with the shortest joint-space segment, so that the route does not swing through far
+    // branches of the arm's redundancy.
     std::optional<Eigen::VectorXd> found;
-    for (int attempt = 0; attempt < 12 && !found; ++attempt) {
+    double found_len = std::numeric_limits<double>::infinity();
+    for (int attempt = 0; attempt < 8; ++attempt) {
       IkOptions ik;
       ik.seed = seed + 7919 * w + attempt;
-      ik.restarts = attempt == 0 ? 0 : 6;  // first from the previous node: the nearest branch
-      found = solveIk(model, waypoints[w], nodes.back(), ik, [&](const Eigen::VectorXd& q) {
-        return clearance(q) >= buffer_m && segmentClear(nodes.back(), q);
+      ik.restarts = attempt == 0 ? 0 : 4;
+      const auto q = solveIk(model, dense[w], nodes.back(), ik, [&](const Eigen::VectorXd& c) {
+        return clearance(c) >= buffer_m && segmentClear(nodes.back(), c);
       });
+      if (!q) continue;
+      const double len = (*q - nodes.back()).cwiseAbs().maxCoeff();
+      if (len < found_len) {
+        found = q;
+        found_len = len;
+      }
+      if (attempt == 0 && len < 0.3) break;  // the nearest branch is a short step
     }
     if (!found) return;  // no clear route: the guide is invalid, MPPI goes unguided
     nodes.push_back(*found);
@@ -68,6 +99,11 @@ JointPathGuide::JointPathGuide(const RobotModel& model, const Eigen::VectorXd& q
 }
 
 const Eigen::VectorXd& JointPathGuide::reference(const Eigen::VectorXd& q) {
+  if (path_.empty()) {  // invalid guide: stay where the arm is
+    fallback_ = q;
+    reference_pose_ = model_.tipPose(q);
+    return fallback_;
+  }
   // Progress: the nearest path point at or beyond the current progress, within the lookahead.
   size_t best = progress_;
   double best_d = (path_[progress_] - q).norm();

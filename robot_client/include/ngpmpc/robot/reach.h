@@ -57,6 +57,7 @@ class JointPathGuide {
  private:
   const RobotModel& model_;
   std::vector<Eigen::VectorXd> path_;
+  Eigen::VectorXd fallback_;
   size_t progress_ = 0;
   Eigen::Isometry3d reference_pose_ = Eigen::Isometry3d::Identity();
 };
