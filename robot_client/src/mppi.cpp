@@ -14,6 +14,8 @@ namespace {
 
 // Counter-based normal samples: deterministic per (seed, step, particle, index) whatever the
 // thread schedule, and free of allocation.
+constexpr int kDenseSteps = 10;
+
 uint64_t splitmix(uint64_t x) {
   x += 0x9E3779B97F4A7C15ull;
   x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ull;
@@ -79,14 +81,14 @@ void MppiController::setGoal(const Eigen::Isometry3d& T, const Eigen::VectorXd* 
 
 void MppiController::reset() { mean_.setZero(); }
 
-void MppiController::sampleNoise() {
-  const int H = options_.horizon, K = options_.particles, M = options_.knots;
+void MppiController::sampleNoise(int k) {
+  const int H = options_.horizon, M = options_.knots;
   const Eigen::VectorXd& amax = model_.limits().acceleration;
-  for (int k = 0; k < K; ++k) {
+  {
     Eigen::MatrixXd& e = noise_[k];
     if (k == 0) {  // the warm-started mean itself
       e.setZero();
-      continue;
+      return;
     }
     for (int j = 0; j < n_; ++j) {
       double prev = 0, next = 0;
@@ -106,16 +108,17 @@ void MppiController::sampleNoise() {
   }
 }
 
-double MppiController::collisionCost(const std::vector<Eigen::Vector3d>& centres, bool self,
+double MppiController::collisionCost(const std::vector<Eigen::Isometry3d>& poses, bool self,
                                      bool* penetrates) const {
   const auto& spheres = model_.spheres();
   const double buffer = options_.buffer_m;
+  const double skip_above = map_.topZ() + buffer + 0.05;
   double cost = 0;
   for (const int s : model_.environmentSpheres()) {
-    const double r = spheres[s].radius_m;
-    // Far above the map nothing is near: skip the lookup.
-    if (centres[s].z() - r > map_.topZ() + buffer + 0.05) continue;
-    const double clearance = map_.distance(centres[s]) - r;
+    const CollisionSphere& sphere = spheres[s];
+    const Eigen::Vector3d c = poses[sphere.link] * sphere.centre_link;
+    if (c.z() - sphere.radius_m > skip_above) continue;  // far above the map nothing is near
+    const double clearance = map_.distance(c) - sphere.radius_m;
     if (clearance < buffer) {
       cost += options_.w_collision * (buffer - clearance);
       if (clearance < 0) {
@@ -125,10 +128,16 @@ double MppiController::collisionCost(const std::vector<Eigen::Vector3d>& centres
     }
   }
   if (self) {
-    for (const auto& [a, b] : model_.selfCollisionPairs()) {
-      const double gap =
-          (centres[a] - centres[b]).norm() - spheres[a].radius_m - spheres[b].radius_m;
-      if (gap < 0) cost += options_.w_depth * (-gap);
+    for (const auto& g : model_.selfCollisionGroups()) {
+      const double apart = (poses[g.link_a] * g.centre_a - poses[g.link_b] * g.centre_b).norm();
+      if (apart > g.radius_a + g.radius_b) continue;  // the links' bounds do not meet
+      for (const auto& [a, b] : g.pairs) {
+        const double gap =
+            (poses[g.link_a] * spheres[a].centre_link - poses[g.link_b] * spheres[b].centre_link)
+                .norm() -
+            spheres[a].radius_m - spheres[b].radius_m;
+        if (gap < 0) cost += options_.w_depth * (-gap);
+      }
     }
   }
   return cost;
@@ -165,11 +174,17 @@ double MppiController::rollout(int k, const Eigen::VectorXd& q0, const Eigen::Ve
       const double an = s.a[j] / lim.acceleration[j];
       limit_cost += options_.w_smooth * an * an;
     }
+    // Geometry at every step of the first 10 (200 ms), then at every other step with twice the
+    // weight: the far horizon only steers, the near one keeps the arm clear.
+    const bool near = t < kDenseSteps;
+    const bool evaluate = near || (t - kDenseSteps) % 2 == 1 || t == H - 1;
+    cost += limit_cost;
+    if (!evaluate) continue;
+    const double weight = near || (t == H - 1 && (t - kDenseSteps) % 2 == 0) ? 1.0 : 2.0;
     model_.linkPoses(s.q, &s.poses);
-    model_.sphereCentres(s.poses, &s.centres);
     bool penetrates = false;
     const bool self = t == 0 || t == H / 2 || t == H - 1;
-    const double coll = collisionCost(s.centres, self, &penetrates);
+    const double coll = collisionCost(s.poses, self, &penetrates);
     const Eigen::Isometry3d& tcp = s.poses.back();
     const double pos_err = (tcp.translation() - goal_p).norm();
     const double rot_err = 0.5 * (3.0 - (goal_R.transpose() * tcp.linear()).trace());  // 1 - cos
@@ -178,7 +193,7 @@ double MppiController::rollout(int k, const Eigen::VectorXd& q0, const Eigen::Ve
     goal += options_.w_damping * s.qd.squaredNorm();
     if (t == H - 1)
       goal = goal * options_.terminal_factor + options_.w_terminal_velocity * s.qd.squaredNorm();
-    cost += goal + limit_cost + coll + (penetrates ? options_.w_penetration : 0.0);
+    cost += weight * (goal + coll + (penetrates ? options_.w_penetration : 0.0));
   }
   return cost;
 }
@@ -239,12 +254,14 @@ ControlStatus MppiController::step(const Eigen::VectorXd& q, const Eigen::Vector
     const double err = (s.poses.back().translation() - goal_.translation()).norm();
     noise_scale_ = std::clamp(err / options_.noise_radius_m, 0.1, 1.0);
   }
-  sampleNoise();
   const int K = options_.particles;
   tbb::parallel_for(tbb::blocked_range<int>(0, K, 16), [&](const tbb::blocked_range<int>& r) {
     const int slot =
         std::max(0, tbb::this_task_arena::current_thread_index()) % int(scratch_.size());
-    for (int k = r.begin(); k < r.end(); ++k) costs_[k] = rollout(k, q, qd, slot);
+    for (int k = r.begin(); k < r.end(); ++k) {
+      sampleNoise(k);
+      costs_[k] = rollout(k, q, qd, slot);
+    }
   });
   double best = std::numeric_limits<double>::infinity();
   int finite = 0;

@@ -53,8 +53,9 @@ JointPathGuide::JointPathGuide(const RobotModel& model, const Eigen::VectorXd& q
   for (const Eigen::Isometry3d& to : waypoints) {
     const Eigen::Quaterniond qa(from.linear()), qb(to.linear());
     const double angle = qa.angularDistance(qb);
-    const int n = std::max(1, int(std::ceil(std::max((to.translation() - from.translation()).norm() / 0.04,
-                                                     angle / 0.15))));
+    const int n =
+        std::max(1, int(std::ceil(std::max((to.translation() - from.translation()).norm() / 0.04,
+                                           angle / 0.15))));
     for (int i = 1; i <= n; ++i) {
       const double f = double(i) / n;
       Eigen::Isometry3d T = Eigen::Isometry3d::Identity();

@@ -3,6 +3,7 @@
 #include <yaml-cpp/yaml.h>
 
 #include <urdf_parser/urdf_parser.h>
+#include <algorithm>
 #include <cmath>
 #include <fstream>
 #include <sstream>
@@ -89,6 +90,7 @@ RobotModel RobotModel::load(const std::filesystem::path& urdf_path,
         joint.T_parent_joint = offset * origin;
         joint.axis = Eigen::Vector3d(j->axis.x, j->axis.y, j->axis.z).normalized();
         joint.prismatic = j->type == urdf::Joint::PRISMATIC;
+        joint.axis_is_z = (joint.axis - Eigen::Vector3d::UnitZ()).norm() < 1e-12;
         joint.child_link = int(i);
         r.joints_.push_back(joint);
         r.joint_names_.push_back(j->name);
@@ -170,25 +172,68 @@ void RobotModel::setSpheres(std::vector<CollisionSphere> spheres) {
                 jb = link_parent_joint_[spheres_[b].link];
       if (std::abs(ja - jb) >= 3) self_pairs_.emplace_back(int(a), int(b));
     }
+  // Group by link pair; bound each link's spheres by one sphere around their mean centre.
+  self_groups_.clear();
+  auto bound = [&](int link, Eigen::Vector3d* centre, double* radius) {
+    Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+    int n = 0;
+    for (const CollisionSphere& s : spheres_)
+      if (s.link == link) {
+        sum += s.centre_link;
+        ++n;
+      }
+    *centre = sum / std::max(1, n);
+    *radius = 0;
+    for (const CollisionSphere& s : spheres_)
+      if (s.link == link)
+        *radius = std::max(*radius, (s.centre_link - *centre).norm() + s.radius_m);
+  };
+  for (const auto& [a, b] : self_pairs_) {
+    const int la = spheres_[a].link, lb = spheres_[b].link;
+    auto it =
+        std::find_if(self_groups_.begin(), self_groups_.end(),
+                     [&](const SelfCollisionGroup& g) { return g.link_a == la && g.link_b == lb; });
+    if (it == self_groups_.end()) {
+      SelfCollisionGroup g;
+      g.link_a = la;
+      g.link_b = lb;
+      bound(la, &g.centre_a, &g.radius_a);
+      bound(lb, &g.centre_b, &g.radius_b);
+      self_groups_.push_back(g);
+      it = self_groups_.end() - 1;
+    }
+    it->pairs.emplace_back(a, b);
+  }
 }
 
 void RobotModel::linkPoses(const Eigen::VectorXd& q, std::vector<Eigen::Isometry3d>* T) const {
   T->resize(link_names_.size());
-  Eigen::Isometry3d joint_child = Eigen::Isometry3d::Identity();  // child frame of last joint
+  // The controller's hot path (about 15 000 calls per control step): rotations and translations
+  // composed directly, with the common joint about its own z axis as two column mixes.
+  Eigen::Matrix3d R = Eigen::Matrix3d::Identity();  // child frame of the last moving joint
+  Eigen::Vector3d t = Eigen::Vector3d::Zero();
   int applied = -1;
   for (size_t i = 0; i < link_names_.size(); ++i) {
     const int j = link_parent_joint_[i];
     if (j > applied) {
       const Joint& joint = joints_[j];
-      Eigen::Isometry3d motion = Eigen::Isometry3d::Identity();
-      if (joint.prismatic)
-        motion.translation() = joint.axis * q[j];
-      else
-        motion.linear() = Eigen::AngleAxisd(q[j], joint.axis).toRotationMatrix();
-      joint_child = joint_child * joint.T_parent_joint * motion;
+      t += R * joint.T_parent_joint.translation();
+      R = R * joint.T_parent_joint.linear();
+      if (joint.prismatic) {
+        t += R * (joint.axis * q[j]);
+      } else if (joint.axis_is_z) {
+        const double c = std::cos(q[j]), s = std::sin(q[j]);
+        const Eigen::Vector3d x = R.col(0), y = R.col(1);
+        R.col(0) = c * x + s * y;
+        R.col(1) = c * y - s * x;
+      } else {
+        R = R * Eigen::AngleAxisd(q[j], joint.axis).toRotationMatrix();
+      }
       applied = j;
     }
-    (*T)[i] = joint_child * link_offset_[i];
+    Eigen::Isometry3d& out = (*T)[i];
+    out.linear() = R * link_offset_[i].linear();
+    out.translation() = t + R * link_offset_[i].translation();
   }
 }
 

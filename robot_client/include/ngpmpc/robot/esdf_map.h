@@ -34,6 +34,8 @@ class EsdfMap {
  private:
   DenseGrid grid_;
   Eigen::Vector3d lo_ = Eigen::Vector3d::Zero(), hi_ = Eigen::Vector3d::Zero();
+  Eigen::Vector3d inv_voxel_ = Eigen::Vector3d::Ones();
+  bool fast_ = false;  // every axis has at least two samples: the direct trilinear path applies
   double top_z_ = 0;
   int64_t non_finite_ = 0;
 };

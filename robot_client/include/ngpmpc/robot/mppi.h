@@ -84,9 +84,9 @@ class MppiController {
 
  private:
   double rollout(int k, const Eigen::VectorXd& q0, const Eigen::VectorXd& qd0, int thread_slot);
-  double collisionCost(const std::vector<Eigen::Vector3d>& centres, bool self,
+  double collisionCost(const std::vector<Eigen::Isometry3d>& poses, bool self,
                        bool* penetrates) const;
-  void sampleNoise();
+  void sampleNoise(int particle);
   void brake(const Eigen::VectorXd& q, const Eigen::VectorXd& qd, JointCommand* command) const;
 
   const RobotModel& model_;

@@ -44,6 +44,15 @@ class RobotModel {
   const std::vector<int>& environmentSpheres() const { return environment_spheres_; }
   /// Sphere index pairs on links at least three apart in the chain (possible self-collisions).
   const std::vector<std::pair<int, int>>& selfCollisionPairs() const { return self_pairs_; }
+  /// The same pairs grouped by link pair, with a bounding sphere per link (link frame) so that
+  /// a check can skip link pairs whose bounds are apart.
+  struct SelfCollisionGroup {
+    int link_a, link_b;
+    Eigen::Vector3d centre_a, centre_b;
+    double radius_a, radius_b;
+    std::vector<std::pair<int, int>> pairs;
+  };
+  const std::vector<SelfCollisionGroup>& selfCollisionGroups() const { return self_groups_; }
   int linkCount() const { return int(link_names_.size()); }
 
   /// Pose of every link in the base frame (`T_base_link`, size linkCount()); the last is the tip.
@@ -66,6 +75,7 @@ class RobotModel {
     Eigen::Isometry3d T_parent_joint;  ///< origin of the joint in its parent link frame
     Eigen::Vector3d axis;              ///< unit, joint frame
     bool prismatic = false;
+    bool axis_is_z = false;
     int child_link = 0;
   };
   // A link's pose = pose of the last moving joint's child * fixed offset.
@@ -77,6 +87,7 @@ class RobotModel {
   std::vector<CollisionSphere> spheres_;
   std::vector<std::pair<int, int>> self_pairs_;
   std::vector<int> environment_spheres_;
+  std::vector<SelfCollisionGroup> self_groups_;
   std::vector<int> link_depth_;
 };
 
