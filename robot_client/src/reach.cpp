@@ -32,7 +32,7 @@ const Eigen::Isometry3d& ReachSequencer::target(const Eigen::Vector3d& p) {
 namespace ngpmpc::robot {
 namespace {
 constexpr double kStepRad = 0.04;  // joint-space resolution of the path and its checks
-constexpr size_t kLookahead = 12;  // path points ahead of the arm's progress
+constexpr size_t kLookahead = 20;  // path points ahead of the arm's progress
 }  // namespace
 
 JointPathGuide::JointPathGuide(const RobotModel& model, const Eigen::VectorXd& q_start,

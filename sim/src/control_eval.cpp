@@ -14,10 +14,12 @@
 namespace ngpmpc::sim {
 namespace {
 
-// A comfortable configuration above the table that seeds IK first.
-Eigen::VectorXd readySeed(const robot::RobotModel& model) {
+// A comfortable configuration above the table, turned towards the target, that seeds IK first:
+// it leads to the natural elbow-up, wrist-down branch rather than a contorted one at the limits.
+Eigen::VectorXd readySeed(const robot::RobotModel& model, const Eigen::Vector3d& target) {
   Eigen::VectorXd q = 0.5 * (model.limits().lower + model.limits().upper);
-  if (model.dof() == 7) q << 0.0, 0.3, 0.0, -2.2, 0.0, 2.5, 0.785;
+  q[0] = std::atan2(target.y(), target.x());
+  if (model.dof() == 7) q << std::atan2(target.y(), target.x()), 0.3, 0.0, -2.2, 0.0, 2.5, 0.785;
   return model.clampToLimits(q);
 }
 
@@ -57,7 +59,7 @@ std::optional<AdmissiblePose> drawAdmissiblePose(const GroundTruth& truth,
     T.translation() = Eigen::Vector3d(ux(rng), uy(rng), s.table.top_z + o.height_m);
     robot::IkOptions ik;
     ik.seed = rng();
-    const auto q = robot::solveIk(model, T, readySeed(model), ik, [&](const Eigen::VectorXd& c) {
+    const auto q = robot::solveIk(model, T, readySeed(model, T.translation()), ik, [&](const Eigen::VectorXd& c) {
       return minClearance(truth, model, c) >= o.buffer_m;
     });
     if (q) return AdmissiblePose{T, *q};
