@@ -59,9 +59,9 @@ std::optional<AdmissiblePose> drawAdmissiblePose(const GroundTruth& truth,
     T.translation() = Eigen::Vector3d(ux(rng), uy(rng), s.table.top_z + o.height_m);
     robot::IkOptions ik;
     ik.seed = rng();
-    const auto q = robot::solveIk(model, T, readySeed(model, T.translation()), ik, [&](const Eigen::VectorXd& c) {
-      return minClearance(truth, model, c) >= o.buffer_m;
-    });
+    const auto q = robot::solveIk(
+        model, T, readySeed(model, T.translation()), ik,
+        [&](const Eigen::VectorXd& c) { return minClearance(truth, model, c) >= o.buffer_m; });
     if (q) return AdmissiblePose{T, *q};
   }
   return std::nullopt;
@@ -184,7 +184,7 @@ nlohmann::json ControlEvalResult::toJson() const {
 void plotPaths(const GroundTruth& truth, const ControlEvalResult& result,
                const std::filesystem::path& png) {
   const Scene& s = truth.scene();
-  const double px = 0.002;
+  const double px = 0.001;
   const int cols = int(std::lround((s.workspace_max.y() - s.workspace_min.y()) / px));
   const int rows = int(std::lround((s.workspace_max.x() - s.workspace_min.x()) / px));
   cv::Mat img(rows, cols, CV_8UC3);
@@ -209,9 +209,9 @@ void plotPaths(const GroundTruth& truth, const ControlEvalResult& result,
   for (const RunResult& r : result.runs) {
     const cv::Scalar colour = r.success ? cv::Scalar(40, 160, 40) : cv::Scalar(40, 40, 220);
     for (size_t i = 1; i < r.tcp_path.size(); ++i)
-      cv::line(img, toPx(r.tcp_path[i - 1]), toPx(r.tcp_path[i]), colour, 1, cv::LINE_AA);
-    cv::circle(img, toPx(r.start.T_base_tcp.translation()), 4, colour, 1, cv::LINE_AA);
-    cv::drawMarker(img, toPx(r.goal.T_base_tcp.translation()), colour, cv::MARKER_CROSS, 9, 1);
+      cv::line(img, toPx(r.tcp_path[i - 1]), toPx(r.tcp_path[i]), colour, 2, cv::LINE_AA);
+    cv::circle(img, toPx(r.start.T_base_tcp.translation()), 7, colour, 2, cv::LINE_AA);
+    cv::drawMarker(img, toPx(r.goal.T_base_tcp.translation()), colour, cv::MARKER_CROSS, 16, 2);
   }
   cv::putText(img,
               cv::format("%s: success %.0f %%, max penetration %.2f cm", s.name.c_str(),
