@@ -1,10 +1,14 @@
 #include "ngpmpc/robot/reach.h"
 
+#include <limits>
+
+#include "ngpmpc/robot/ik.h"
+
 namespace ngpmpc::robot {
 
-ReachSequencer::ReachSequencer(const Eigen::Isometry3d& start, const Eigen::Isometry3d& goal,
-                               double safe_z, double switch_m)
-    : switch_m_(switch_m) {
+std::vector<Eigen::Isometry3d> liftTravelDescend(const Eigen::Isometry3d& start,
+                                                 const Eigen::Isometry3d& goal, double safe_z) {
+  std::vector<Eigen::Isometry3d> waypoints;
   const double direct = (goal.translation() - start.translation()).head<2>().norm();
   // Short hops stay low: only lift when the path crosses more than a hand's width.
   if (direct > 0.06) {
@@ -12,24 +16,12 @@ ReachSequencer::ReachSequencer(const Eigen::Isometry3d& start, const Eigen::Isom
     lift.translation().z() = std::max(start.translation().z(), safe_z);
     lift.linear() = goal.linear();
     over.translation().z() = std::max(goal.translation().z(), safe_z);
-    waypoints_ = {lift, over};
+    waypoints = {lift, over};
   }
-  waypoints_.push_back(goal);
+  waypoints.push_back(goal);
+  return waypoints;
 }
 
-const Eigen::Isometry3d& ReachSequencer::target(const Eigen::Vector3d& p) {
-  while (leg_ + 1 < waypoints_.size() && (waypoints_[leg_].translation() - p).norm() < switch_m_)
-    ++leg_;
-  return waypoints_[leg_];
-}
-
-}  // namespace ngpmpc::robot
-
-#include <limits>
-
-#include "ngpmpc/robot/ik.h"
-
-namespace ngpmpc::robot {
 namespace {
 constexpr double kStepRad = 0.04;  // joint-space resolution of the path and its checks
 constexpr size_t kLookahead = 20;  // path points ahead of the arm's progress

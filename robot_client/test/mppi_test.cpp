@@ -209,12 +209,12 @@ TEST(JointPathGuide, PathKeepsTheClearanceAndEndsAtTheGoal) {
   Eigen::VectorXd q_goal(7);
   q_goal << 0.6, 0.1, 0.0, -2.0, 0.0, 2.1, 0.785;
   const Eigen::Isometry3d start = panda.tipPose(ready()), goal = panda.tipPose(q_goal);
-  ReachSequencer legs(start, goal, 0.5);
-  ASSERT_EQ(legs.waypoints().size(), 3u);  // lift, travel, descend
-  EXPECT_NEAR(legs.waypoints()[0].translation().z(), 0.5, 1e-12);
+  const std::vector<Eigen::Isometry3d> legs = liftTravelDescend(start, goal, 0.5);
+  ASSERT_EQ(legs.size(), 3u);  // lift, travel, descend
+  EXPECT_NEAR(legs[0].translation().z(), 0.5, 1e-12);
+  EXPECT_EQ(liftTravelDescend(start, start, 0.5).size(), 1u);  // no hop: straight to the goal
   JointPathGuide guide(
-      panda, ready(), legs.waypoints(), [&](const Eigen::VectorXd& q) { return c.clearance(q); },
-      0.01);
+      panda, ready(), legs, [&](const Eigen::VectorXd& q) { return c.clearance(q); }, 0.01);
   ASSERT_TRUE(guide.valid());
   for (const Eigen::VectorXd& q : guide.path()) EXPECT_GE(c.clearance(q), 0.01);
   EXPECT_LT((panda.tipPose(guide.path().back()).translation() - goal.translation()).norm(), 1e-3);

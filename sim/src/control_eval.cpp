@@ -79,13 +79,12 @@ RunResult runReach(const GroundTruth& truth, const robot::RobotModel& model,
   robot::MppiController controller(model, map, mo);
   SimulatedArm arm(model, start.q);
   const double safe_z = truth.scene().workspace_max.z() + 0.12;
-  robot::ReachSequencer legs(start.T_base_tcp, goal.T_base_tcp, o.guidance ? safe_z : -1e9);
   // Guidance: a collision-free joint-space path through the legs' waypoints, planned on the
   // controller's own map (never the ground truth). Without one, MPPI goes straight for the goal.
   std::optional<robot::JointPathGuide> guide;
   if (o.guidance) {
     guide.emplace(
-        model, start.q, legs.waypoints(),
+        model, start.q, robot::liftTravelDescend(start.T_base_tcp, goal.T_base_tcp, safe_z),
         [&](const Eigen::VectorXd& c) { return controller.clearance(c); }, o.buffer_m, o.seed);
     if (!guide->valid()) guide.reset();
   }

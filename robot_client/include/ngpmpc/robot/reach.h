@@ -1,40 +1,24 @@
 #pragma once
 // Guidance for MPPI over long reaches among tall objects: a purely local controller stalls in
 // front of an object taller than the path between start and goal. The reach is split into
-// lift, travel and descend legs: up to a safe height above the start, across at that height,
-// down onto the goal. MPPI still avoids every obstacle on each leg; the legs only move its goal.
+// lift, travel and descend legs (up to a safe height above the start, across at that height,
+// down onto the goal), and a collision-free joint-space path through them draws MPPI along.
+// MPPI still checks every sphere itself; the guide only moves its goal.
 
 #include <Eigen/Geometry>
-#include <vector>
-
-namespace ngpmpc::robot {
-
-class ReachSequencer {
- public:
-  /// `safe_z_m`: the height of the travel leg (above every obstacle, for example the
-  /// workspace's top plus the hand's length). A leg ends when the tool is within `switch_m`.
-  ReachSequencer(const Eigen::Isometry3d& T_start, const Eigen::Isometry3d& T_goal, double safe_z_m,
-                 double switch_m = 0.03);
-  /// The goal MPPI should track now, given the tool's position; advances through the legs.
-  const Eigen::Isometry3d& target(const Eigen::Vector3d& tool_position_m);
-  bool onFinalLeg() const { return leg_ + 1 == waypoints_.size(); }
-  size_t leg() const { return leg_; }
-  const std::vector<Eigen::Isometry3d>& waypoints() const { return waypoints_; }
-
- private:
-  std::vector<Eigen::Isometry3d> waypoints_;
-  size_t leg_ = 0;
-  double switch_m_;
-};
-
-}  // namespace ngpmpc::robot
-
 #include <functional>
 #include <optional>
+#include <vector>
 
 #include "ngpmpc/robot/robot_model.h"
 
 namespace ngpmpc::robot {
+
+/// Waypoints of the lift, travel and descend legs from `T_start` to `T_goal` (the last one is
+/// the goal). `safe_z_m`: the travel height, above every obstacle (for example the workspace's
+/// top plus the hand's length). Short hops (under 6 cm across) go straight to the goal.
+std::vector<Eigen::Isometry3d> liftTravelDescend(const Eigen::Isometry3d& T_start,
+                                                 const Eigen::Isometry3d& T_goal, double safe_z_m);
 
 /// A collision-free path in joint space through the legs' waypoints (a small waypoint graph:
 /// each waypoint's IK solutions are tried until the straight joint-space segment to it keeps the

@@ -28,7 +28,7 @@ struct ControlEvalOptions {
   double rate_hz = 50.0;
   double success_radius_m = 0.01;
   robot::MppiOptions mppi;
-  bool guidance = true;  ///< lift-travel-descend legs (robot::ReachSequencer)
+  bool guidance = true;  ///< joint-space path through lift-travel-descend legs (robot/reach.h)
   int max_draws = 5000;  ///< pose draws before giving up on finding admissible pairs
 };
 
