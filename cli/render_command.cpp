@@ -37,8 +37,7 @@ Runner addRenderCommand(CLI::App& app) {
   cmd->add_flag("--depth", a->depth, "also write 16-bit depth PNGs (millimetres)");
   cmd->add_flag("--true-poses", a->true_poses, "also write transforms_true.json with exact poses");
   cmd->add_option("--seed", a->seed, "seed for the trajectory and the realistic profile");
-  return [cmd, a] {
-    (void)cmd;
+  return [a] {
     const sim::Scene scene = sim::loadScene(a->scene);
     sim::ScanRenderOptions o;
     o.profile = a->profile == "realistic" ? sim::ScanProfile::kRealistic : sim::ScanProfile::kClean;

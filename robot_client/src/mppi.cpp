@@ -62,7 +62,6 @@ MppiController::MppiController(const RobotModel& model, const EsdfMap& map, cons
   const int slots = tbb::this_task_arena::max_concurrency() + 1;
   auto init = [&](Scratch& s) {
     s.poses.resize(model.linkCount());
-    s.centres.resize(model.spheres().size());
     s.q.resize(n_);
     s.qd.resize(n_);
     s.a.resize(n_);
@@ -212,12 +211,16 @@ void MppiController::brake(const Eigen::VectorXd& q, const Eigen::VectorXd& qd,
 }
 
 double MppiController::penetration(const Eigen::VectorXd& q) {
-  Scratch& s = main_scratch_;
-  model_.linkPoses(q, &s.poses);
-  model_.sphereCentres(s.poses, &s.centres);
+  model_.linkPoses(q, &main_scratch_.poses);
+  return penetrationOf(main_scratch_.poses);
+}
+
+double MppiController::penetrationOf(const std::vector<Eigen::Isometry3d>& poses) const {
   double total = 0;
-  for (const int i : model_.environmentSpheres())
-    total += std::max(0.0, model_.spheres()[i].radius_m - map_.distance(s.centres[i]));
+  for (const int i : model_.environmentSpheres()) {
+    const CollisionSphere& s = model_.spheres()[i];
+    total += std::max(0.0, s.radius_m - map_.distance(poses[s.link] * s.centre_link));
+  }
   return total;
 }
 
@@ -248,11 +251,14 @@ ControlStatus MppiController::step(const Eigen::VectorXd& q, const Eigen::Vector
   }
   // Exploration shrinks near the goal (as STORM adapts its covariance): far away it must find a
   // way, close by, large accelerations only overshoot.
+  // One forward kinematics of the measured state serves this and the safety check below.
+  double now_penetration;
   {
     Scratch& s = main_scratch_;
     model_.linkPoses(q, &s.poses);
     const double err = (s.poses.back().translation() - goal_.translation()).norm();
     noise_scale_ = std::clamp(err / options_.noise_radius_m, 0.1, 1.0);
+    now_penetration = penetrationOf(s.poses);
   }
   const int K = options_.particles;
   tbb::parallel_for(tbb::blocked_range<int>(0, K, 16), [&](const tbb::blocked_range<int>& r) {
@@ -306,7 +312,7 @@ ControlStatus MppiController::step(const Eigen::VectorXd& q, const Eigen::Vector
 
   // Safety: never step into an obstacle, nor deeper into one the arm is already in (total
   // penetration depth over the spheres, the measure the rollout cost uses).
-  if (!c->q.allFinite() || !c->qd.allFinite() || penetration(c->q) > penetration(q) + 1e-9) {
+  if (!c->q.allFinite() || !c->qd.allFinite() || penetration(c->q) > now_penetration + 1e-9) {
     brake(q, qd, c);
     return ControlStatus::kHold;
   }

@@ -18,8 +18,8 @@ namespace {
 // it leads to the natural elbow-up, wrist-down branch rather than a contorted one at the limits.
 Eigen::VectorXd readySeed(const robot::RobotModel& model, const Eigen::Vector3d& target) {
   Eigen::VectorXd q = 0.5 * (model.limits().lower + model.limits().upper);
+  if (model.dof() == 7) q << 0.0, 0.3, 0.0, -2.2, 0.0, 2.5, 0.785;
   q[0] = std::atan2(target.y(), target.x());
-  if (model.dof() == 7) q << std::atan2(target.y(), target.x()), 0.3, 0.0, -2.2, 0.0, 2.5, 0.785;
   return model.clampToLimits(q);
 }
 

@@ -87,6 +87,7 @@ class MppiController {
   double collisionCost(const std::vector<Eigen::Isometry3d>& poses, bool self,
                        bool* penetrates) const;
   void sampleNoise(int particle);
+  double penetrationOf(const std::vector<Eigen::Isometry3d>& poses) const;
   void brake(const Eigen::VectorXd& q, const Eigen::VectorXd& qd, JointCommand* command) const;
 
   const RobotModel& model_;
@@ -106,7 +107,6 @@ class MppiController {
   // Per-thread scratch (FK poses, sphere centres, state), sized for the worker slots.
   struct Scratch {
     std::vector<Eigen::Isometry3d> poses;
-    std::vector<Eigen::Vector3d> centres;
     Eigen::VectorXd q, qd, a;
   };
   std::vector<Scratch> scratch_;
