@@ -16,5 +16,6 @@ Runner addEvalEsdfCommand(CLI::App& app);
 Runner addDemoCommand(CLI::App& app);
 Runner addFitSpheresCommand(CLI::App& app);
 Runner addEvalControlCommand(CLI::App& app);
+Runner addReconstructCommand(CLI::App& app);
 
 }  // namespace ngpmpc::cli

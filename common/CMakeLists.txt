@@ -1,11 +1,13 @@
 add_library(ngpmpc_common STATIC
   src/camera.cpp
   src/dense_grid.cpp
+  src/embree_device.cpp
+  src/mesh_index.cpp
   src/esdf_vdb.cpp
   src/progress.cpp
   src/transforms_json.cpp)
 target_include_directories(ngpmpc_common PUBLIC include)
-target_link_libraries(ngpmpc_common PUBLIC Eigen3::Eigen nlohmann_json::nlohmann_json
+target_link_libraries(ngpmpc_common PUBLIC Eigen3::Eigen nlohmann_json::nlohmann_json embree
                                      PRIVATE OpenVDB::openvdb)
 ngpmpc_target_defaults(ngpmpc_common)
 

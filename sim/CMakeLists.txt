@@ -1,6 +1,5 @@
 add_library(ngpmpc_sim STATIC
   src/control_eval.cpp
-  src/embree_device.cpp
   src/ground_truth.cpp
   src/mesh_shape.cpp
   src/metrics.cpp

@@ -71,6 +71,16 @@ ScanDataset readTransformsJson(const std::filesystem::path& path) {
   }
   if (!j.is_object()) fail(path, "(root)", "must be an object");
   ScanDataset d;
+  // Pinhole with OpenCV's radial-tangential distortion is what this reader models; fisheye and
+  // equirectangular cameras are refused rather than read as something else.
+  if (j.contains("camera_model")) {
+    const json& m = j["camera_model"];
+    if (!m.is_string() || (m.get<std::string>() != "OPENCV" && m.get<std::string>() != "PINHOLE" &&
+                           m.get<std::string>() != "SIMPLE_PINHOLE"))
+      fail(
+          path, "camera_model",
+          "unsupported camera model " + m.dump() + " (supported: OPENCV, PINHOLE, SIMPLE_PINHOLE)");
+  }
   CameraIntrinsics& k = d.intrinsics;
   const double zero = 0.0;
   k.width = int(number(path, j, "w", ""));

@@ -8,7 +8,8 @@
 #include <limits>
 #include <stdexcept>
 
-#include "ngpmpc/sim/embree_device.h"
+#include "ngpmpc/common/embree_device.h"
+#include "ngpmpc/common/mesh_index.h"
 
 namespace ngpmpc::sim {
 
@@ -54,35 +55,12 @@ struct MeshQueryAccess {
     bool skip_base;
   };
 
-  // Closest point on triangle (a, b, c) to p (Ericson, Real-Time Collision Detection, 5.1.5).
-  static Vector3d closestOnTriangle(const Vector3d& p, const Vector3d& a, const Vector3d& b,
-                                    const Vector3d& c) {
-    const Vector3d ab = b - a, ac = c - a, ap = p - a;
-    const double d1 = ab.dot(ap), d2 = ac.dot(ap);
-    if (d1 <= 0 && d2 <= 0) return a;
-    const Vector3d bp = p - b;
-    const double d3 = ab.dot(bp), d4 = ac.dot(bp);
-    if (d3 >= 0 && d4 <= d3) return b;
-    const double vc = d1 * d4 - d3 * d2;
-    if (vc <= 0 && d1 >= 0 && d3 <= 0) return a + (d1 / (d1 - d3)) * ab;
-    const Vector3d cp = p - c;
-    const double d5 = ab.dot(cp), d6 = ac.dot(cp);
-    if (d6 >= 0 && d5 <= d6) return c;
-    const double vb = d5 * d2 - d1 * d6;
-    if (vb <= 0 && d2 >= 0 && d6 <= 0) return a + (d2 / (d2 - d6)) * ac;
-    const double va = d3 * d6 - d5 * d4;
-    if (va <= 0 && (d4 - d3) >= 0 && (d5 - d6) >= 0)
-      return b + ((d4 - d3) / ((d4 - d3) + (d5 - d6))) * (c - b);
-    const double denom = 1.0 / (va + vb + vc);
-    return a + ab * (vb * denom) + ac * (vc * denom);
-  }
-
   static bool callback(RTCPointQueryFunctionArguments* args) {
     auto* q = static_cast<Query*>(args->userPtr);
     const unsigned t = args->primID;
     const MeshShape& s = *q->shape;
     if (q->skip_base && s.is_base_[t]) return false;
-    const double d = (closestOnTriangle(q->p, s.v0_[t], s.v1_[t], s.v2_[t]) - q->p).norm();
+    const double d = (closestPointOnTriangle(q->p, s.v0_[t], s.v1_[t], s.v2_[t]) - q->p).norm();
     if (d < q->best) {
       q->best = d;
       // Embree keeps a float radius; pad it so that float rounding never prunes the answer.

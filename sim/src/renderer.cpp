@@ -5,7 +5,7 @@
 #include <cmath>
 #include <limits>
 
-#include "ngpmpc/sim/embree_device.h"
+#include "ngpmpc/common/embree_device.h"
 #include "ngpmpc/sim/shapes.h"
 
 namespace ngpmpc::sim {

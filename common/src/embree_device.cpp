@@ -1,9 +1,9 @@
-#include "ngpmpc/sim/embree_device.h"
+#include "ngpmpc/common/embree_device.h"
 
 #include <stdexcept>
 #include <string>
 
-namespace ngpmpc::sim {
+namespace ngpmpc {
 
 RTCDevice embreeDevice() {
   static RTCDevice device = [] {
@@ -21,4 +21,4 @@ void checkEmbree(const char* what) {
                              what);
 }
 
-}  // namespace ngpmpc::sim
+}  // namespace ngpmpc

@@ -3,7 +3,7 @@
 
 #include <embree3/rtcore.h>
 
-namespace ngpmpc::sim {
+namespace ngpmpc {
 
 /// Created on first use; errors from Embree are reported as std::runtime_error when a scene
 /// is committed (see checkEmbree).
@@ -11,4 +11,4 @@ RTCDevice embreeDevice();
 /// Throws std::runtime_error with Embree's last error for `what`, if there is one.
 void checkEmbree(const char* what);
 
-}  // namespace ngpmpc::sim
+}  // namespace ngpmpc

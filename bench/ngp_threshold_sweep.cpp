@@ -1,0 +1,60 @@
+// Chooses the surface density of marching cubes by measurement: trains once on a scan of a
+// bundled scene, then extracts mesh and ESDF at several density thresholds and scores each with
+// the Table I metrics against the exact ground truth.
+//
+//   ngp_threshold_sweep SCENE.json DIR/transforms.json [iterations] [thresholds...]
+
+#include <cstdlib>
+#include <vector>
+
+#include "bench_util.h"
+#include "ngpmpc/common/progress.h"
+#include "ngpmpc/server/extraction.h"
+#include "ngpmpc/server/reconstruct.h"
+#include "ngpmpc/sim/ground_truth.h"
+#include "ngpmpc/sim/metrics.h"
+
+using namespace ngpmpc;
+
+int main(int argc, char** argv) {
+  if (argc < 3) {
+    std::fprintf(stderr, "usage: %s SCENE.json DIR/transforms.json [iterations] [thresholds...]\n",
+                 argv[0]);
+    return 2;
+  }
+  bench::printMachine("ngp_threshold_sweep");
+  Progress::setEnabled(false);
+  const sim::Scene scene = sim::loadScene(argv[1]);
+  const ScanDataset dataset = readTransformsJson(argv[2]);
+  server::TrainingData data = server::loadTrainingData(argv[2], dataset);
+  const CameraIntrinsics camera = data.intrinsics;
+  server::TrainerConfig config;
+  if (argc > 3) config.iterations = std::atoi(argv[3]);
+  std::vector<double> thresholds;
+  for (int i = 4; i < argc; ++i) thresholds.push_back(std::atof(argv[i]));
+  if (thresholds.empty()) thresholds = {5, 10, 20, 50, 100, 200};
+  const Eigen::AlignedBox3d ws(scene.workspace_min, scene.workspace_max);
+  auto trainer =
+      server::makeCpuTrainer(config, std::move(data), server::SceneBox::aroundWorkspace(ws));
+  const double train_s = bench::seconds([&] {
+    for (int i = 0; i < config.iterations; ++i) trainer->step();
+  });
+  std::printf("%s: %d iterations in %.1f s, train psnr %.2f dB\n", scene.name.c_str(),
+              config.iterations, train_s, trainer->stats().psnr);
+  const GridSpec spec = sim::metricGrid(scene);
+  const DenseGrid truth = sim::GroundTruth(scene).evaluate(spec, nullptr);
+  std::printf(
+      "| threshold (1/m) | collision_pct | misclassification_pct | mean_l1_cm | max_l1_cm |\n");
+  std::printf("| --- | --- | --- | --- | --- |\n");
+  for (double thr : thresholds) {
+    server::ExtractionOptions eo;
+    eo.density_threshold = thr;
+    const server::ExtractionResult r =
+        server::extractGeometry(*trainer, camera, trainer->refinedPoses(), spec, ws, eo);
+    const sim::EsdfMetrics m = sim::computeEsdfMetrics(truth, r.esdf);
+    std::printf("| %.1f | %.3f | %.3f | %.3f | %.3f |\n", thr, m.collision_pct,
+                m.misclassification_pct, m.mean_l1_cm, m.max_l1_cm);
+    std::fflush(stdout);
+  }
+  return 0;
+}

@@ -1,0 +1,122 @@
+// Trainer throughput: samples per second through a whole training step (ray marching, hash
+// encoding, both MLPs forward and backward, compositing, sparse Adam, pose gradients), beside a
+// dense GEMM rate measured in the same run, on a rendered bundled scene.
+//
+//   ngp_trainer_bench [--scan DIR/transforms.json] [--warmup N] [--steps N] [--threads N]
+
+#include <tbb/global_control.h>
+#include <tbb/parallel_for.h>
+
+#include <cstdlib>
+#include <cstring>
+#include <filesystem>
+#include <memory>
+
+#include "bench_util.h"
+#include "ngpmpc/common/progress.h"
+#include "ngpmpc/server/reconstruct.h"
+#include "ngpmpc/server/trainer.h"
+#include "ngpmpc/sim/scan_render.h"
+
+using namespace ngpmpc;
+
+namespace {
+
+// The MLP layer shape: 64 x 64 weights times 64 x 262144 activations, split over the cores.
+double gemmGflops() {
+  const int n = 262144, block = 4096;
+  const server::MatrixXf w = server::MatrixXf::Random(64, 64);
+  const server::MatrixXf x = server::MatrixXf::Random(64, n);
+  server::MatrixXf y(64, n);
+  auto run = [&] {
+    tbb::parallel_for(0, n / block, [&](int b) {
+      y.middleCols(b * block, block).noalias() = w * x.middleCols(b * block, block);
+    });
+  };
+  run();
+  const int reps = 20;
+  const double s = bench::seconds([&] {
+    for (int r = 0; r < reps; ++r) run();
+  });
+  return 2.0 * 64 * 64 * double(n) * reps / s / 1e9;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::string scan;
+  int warmup = 300, steps = 100, threads = 0;
+  for (int i = 1; i + 1 < argc; i += 2) {
+    if (!std::strcmp(argv[i], "--scan"))
+      scan = argv[i + 1];
+    else if (!std::strcmp(argv[i], "--warmup"))
+      warmup = std::atoi(argv[i + 1]);
+    else if (!std::strcmp(argv[i], "--steps"))
+      steps = std::atoi(argv[i + 1]);
+    else if (!std::strcmp(argv[i], "--threads"))
+      threads = std::atoi(argv[i + 1]);
+  }
+  std::unique_ptr<tbb::global_control> limit;
+  if (threads > 0)
+    limit = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism,
+                                                  threads);
+  bench::printMachine("ngp_trainer_bench");
+  Progress::setEnabled(false);
+  if (scan.empty()) {
+    const std::filesystem::path dir = std::filesystem::temp_directory_path() / "ngp_bench_scan";
+    const sim::Scene scene =
+        sim::loadScene(std::string(NGPMPC_SOURCE_DIR) + "/sim/scenes/tabletop-1.json");
+    sim::ScanRenderOptions ro;
+    ro.views = 40;
+    sim::renderScan(scene, ro, dir);
+    scan = (dir / "transforms.json").string();
+  }
+  const ScanDataset dataset = readTransformsJson(scan);
+  server::TrainingData data = server::loadTrainingData(scan, dataset);
+  const auto ws = server::datasetWorkspace(dataset);
+  if (!ws) {
+    std::fprintf(stderr, "%s: no ngpmpc.workspace\n", scan.c_str());
+    return 1;
+  }
+  server::TrainerConfig config;
+  config.iterations = warmup + steps;
+  auto trainer =
+      server::makeCpuTrainer(config, std::move(data), server::SceneBox::aroundWorkspace(*ws));
+  for (int i = 0; i < warmup; ++i) trainer->step();
+  const server::TrainingStats before = trainer->stats();
+  double marched = 0, kept = 0;
+  const double s = bench::seconds([&] {
+    for (int i = 0; i < steps; ++i) {
+      trainer->step();
+      marched += double(trainer->stats().samples);
+      kept += double(trainer->stats().compacted);
+    }
+  });
+  const double gflops = gemmGflops();
+  std::printf("scan: %s, %d warm-up steps, %d timed steps, %d samples per batch\n", scan.c_str(),
+              warmup, steps, config.samples_per_batch);
+  std::printf(
+      "training step: %.1f ms, %.0f k samples/s marched, %.0f k samples/s kept after "
+      "compaction (forward + backward)\n",
+      1e3 * s / steps, marched / s / 1e3, kept / s / 1e3);
+  const server::TrainingStats& a = trainer->stats();
+  std::printf(
+      "per step (ms): occupancy %.1f, rays+march %.1f, encode %.1f, density MLP %.1f, "
+      "compact+colour+composite %.1f, MLP backward %.1f, hash backward %.1f, adam+poses %.1f\n",
+      1e3 * (a.seconds_occupancy - before.seconds_occupancy) / steps,
+      1e3 * (a.seconds_march - before.seconds_march) / steps,
+      1e3 * (a.seconds_encode - before.seconds_encode) / steps,
+      1e3 * (a.seconds_density_mlp - before.seconds_density_mlp) / steps,
+      1e3 * (a.seconds_color - before.seconds_color) / steps,
+      1e3 * (a.seconds_backward - before.seconds_backward) / steps,
+      1e3 * (a.seconds_hash_backward - before.seconds_hash_backward) / steps,
+      1e3 *
+          (a.seconds_adam - before.seconds_adam -
+           (a.seconds_hash_backward - before.seconds_hash_backward)) /
+          steps);
+  std::printf("dense GEMM (64x64 by 64x262144, float, same run): %.1f GFLOP/s\n", gflops);
+  std::printf("train loss %.5f, psnr %.2f dB, occupied %.1f %% of cascade 0\n",
+              trainer->stats().loss_ema, trainer->stats().psnr,
+              100 * trainer->stats().occupied_share);
+  return 0;
+}

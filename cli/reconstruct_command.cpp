@@ -1,0 +1,94 @@
+#include <cstdio>
+#include <sstream>
+
+#include "commands.h"
+#include "ngpmpc/server/reconstruct.h"
+
+namespace ngpmpc::cli {
+
+Runner addReconstructCommand(CLI::App& app) {
+  auto* cmd = app.add_subcommand(
+      "reconstruct",
+      "offline NGP: posed RGB images to OUT/mesh.ply, OUT/esdf.vdb, OUT/report.json");
+  struct Args {
+    std::string transforms, out, workspace, unobserved = "occupied";
+    server::ReconstructOptions o;
+    bool no_pose_refinement = false;
+  };
+  auto a = std::make_shared<Args>();
+  server::TrainerConfig& t = a->o.trainer;
+  cmd->add_option("transforms", a->transforms, "DIR/transforms.json")
+      ->required()
+      ->check(CLI::ExistingFile);
+  cmd->add_option("--out", a->out, "output folder")->required();
+  cmd->add_option("--iterations", t.iterations, "training steps")
+      ->check(CLI::Range(1, 1000000))
+      ->capture_default_str();
+  cmd->add_option(
+      "--workspace", a->workspace,
+      "xmin,ymin,zmin,xmax,ymax,zmax in metres (default: the dataset's ngpmpc.workspace)");
+  cmd->add_option("--samples-per-batch", t.samples_per_batch, "samples per training batch")
+      ->check(CLI::Range(4096, 1 << 22))
+      ->capture_default_str();
+  cmd->add_option("--levels", t.hash.levels, "hash-grid levels")->capture_default_str();
+  cmd->add_option("--log2-table-size", t.hash.log2_table_size, "log2 of the entries per level")
+      ->capture_default_str();
+  cmd->add_option("--finest-resolution", t.hash.finest_resolution,
+                  "finest hash-grid resolution across the scene cube")
+      ->capture_default_str();
+  cmd->add_option("--learning-rate", t.learning_rate, "Adam learning rate")->capture_default_str();
+  cmd->add_flag("--no-pose-refinement", a->no_pose_refinement, "keep the given camera poses");
+  cmd->add_option("--seed", t.seed, "seed")->capture_default_str();
+  cmd->add_option("--mesh-voxel", a->o.extraction.mesh_voxel_m,
+                  "density sampling for marching cubes (m)")
+      ->check(CLI::Range(0.0005, 0.05))
+      ->capture_default_str();
+  cmd->add_option("--density-threshold", a->o.extraction.density_threshold, "surface density (1/m)")
+      ->check(CLI::Range(1e-3, 1e7))
+      ->capture_default_str();
+  cmd->add_option("--unobserved", a->unobserved, "space no camera saw: occupied | free")
+      ->check(CLI::IsMember({"occupied", "free"}))
+      ->capture_default_str();
+  cmd->add_option("--esdf-voxel", a->o.esdf_voxel_m,
+                  "ESDF voxel (m); default: the 300 x 250 x 90 metric grid of the workspace")
+      ->check(CLI::Range(0.0005, 0.5));
+  cmd->add_option("--esdf-padding", a->o.esdf_padding_m,
+                  "with --esdf-voxel: grow the ESDF grid beyond the workspace (m)")
+      ->check(CLI::Range(0.0, 1.0));
+  cmd->add_option("--holdout-every", a->o.holdout_every,
+                  "hold out every n-th frame for PSNR (0: train on all)")
+      ->check(CLI::Range(0, 1000))
+      ->capture_default_str();
+  return [a] {
+    server::ReconstructOptions o = a->o;
+    o.trainer.refine_poses = !a->no_pose_refinement;
+    o.extraction.unobserved_free = a->unobserved == "free";
+    if (o.esdf_padding_m > 0 && o.esdf_voxel_m <= 0)
+      throw std::runtime_error("--esdf-padding needs --esdf-voxel");
+    if (!a->workspace.empty()) {
+      std::stringstream ss(a->workspace);
+      double v[6];
+      char comma;
+      for (int i = 0; i < 6; ++i)
+        if (!(ss >> v[i]) || (i < 5 && !(ss >> comma)))
+          throw std::runtime_error("--workspace: expected xmin,ymin,zmin,xmax,ymax,zmax");
+      o.workspace =
+          Eigen::AlignedBox3d(Eigen::Vector3d(v[0], v[1], v[2]), Eigen::Vector3d(v[3], v[4], v[5]));
+    }
+    if (const std::string e = o.trainer.validate(); !e.empty())
+      throw std::runtime_error("trainer settings: " + e);
+    const nlohmann::json r = server::reconstruct(a->transforms, o, a->out);
+    std::printf(
+        "reconstructed %d frames in %.1f s (train %.1f s): loss %.5f, held-out PSNR %s dB, mesh "
+        "%zu "
+        "triangles, open edges %.4f %%, unobserved %.2f %% -> %s\n",
+        int(r["frames"]["train"]), double(r["timings"]["total_s"]), double(r["timings"]["train_s"]),
+        double(r["final_loss"]),
+        r["held_out_psnr_db"].is_null() ? "n/a" : r["held_out_psnr_db"].dump().substr(0, 5).c_str(),
+        size_t(r["mesh"]["triangles"]),
+        100.0 * double(r["mesh"]["open_boundary_edge_share_in_workspace"]),
+        100.0 * double(r["unobserved_share"]), a->out.c_str());
+  };
+}
+
+}  // namespace ngpmpc::cli

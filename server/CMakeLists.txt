@@ -1,0 +1,11 @@
+add_library(ngpmpc_server STATIC
+  src/ngp_model.cpp
+  src/cpu_trainer.cpp
+  src/training_data.cpp
+  src/extraction.cpp
+  src/reconstruct.cpp)
+target_include_directories(ngpmpc_server PUBLIC include)
+target_link_libraries(ngpmpc_server
+  PUBLIC ngpmpc_common Eigen3::Eigen nlohmann_json::nlohmann_json opencv_core
+  PRIVATE TBB::tbb OpenVDB::openvdb opencv_imgcodecs opencv_imgproc)
+ngpmpc_target_defaults(ngpmpc_server)
