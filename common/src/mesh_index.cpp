@@ -34,15 +34,20 @@ struct MeshIndex::Query {
   const MeshIndex* index;
   Vector3d p;
   double best;
+  Vector3d point = Vector3d::Zero();
+  int triangle = -1;
 };
 
 bool MeshIndex::callback(RTCPointQueryFunctionArguments* args) {
   auto* q = static_cast<Query*>(args->userPtr);
   const unsigned t = args->primID;
   const MeshIndex& m = *q->index;
-  const double d = (closestPointOnTriangle(q->p, m.v0_[t], m.v1_[t], m.v2_[t]) - q->p).norm();
+  const Vector3d c = closestPointOnTriangle(q->p, m.v0_[t], m.v1_[t], m.v2_[t]);
+  const double d = (c - q->p).norm();
   if (d < q->best) {
     q->best = d;
+    q->point = c;
+    q->triangle = int(t);
     // Embree keeps a float radius; pad it so that float rounding never prunes the answer.
     args->query->radius = float(d * (1 + 1e-6) + 1e-7);
     return true;
@@ -90,6 +95,10 @@ MeshIndex::~MeshIndex() {
 }
 
 double MeshIndex::distance(const Vector3d& p, double max_m) const {
+  return closest(p, max_m, nullptr, nullptr);
+}
+
+double MeshIndex::closest(const Vector3d& p, double max_m, Vector3d* point, int* triangle) const {
   Query q{this, p, max_m};
   RTCPointQuery query;
   query.x = float(p.x());
@@ -100,6 +109,8 @@ double MeshIndex::distance(const Vector3d& p, double max_m) const {
   RTCPointQueryContext context;
   rtcInitPointQueryContext(&context);
   rtcPointQuery(scene_, &query, &context, &MeshIndex::callback, &q);
+  if (point) *point = q.point;
+  if (triangle) *triangle = q.triangle;
   return q.best;
 }
 

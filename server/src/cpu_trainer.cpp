@@ -217,7 +217,7 @@ class CpuTrainer final : public RadianceFieldTrainer {
   void densityMlp(Batch& b, int64_t samples) const;
   void compact(Batch& b, int64_t rays) const;
   void forwardColor(Batch& b, int64_t compacted) const;
-  void composite(Batch& b, int64_t rays, bool with_depth) const;
+  void composite(Batch& b, int64_t rays) const;
   void densityBlock(const float* unit, int64_t n, float* sigma, Mlp::Workspace& ws, MatrixXf& enc,
                     MatrixXf& out) const;
 
@@ -572,25 +572,15 @@ void CpuTrainer::forwardColor(Batch& b, int64_t compacted) const {
   });
 }
 
-void CpuTrainer::composite(Batch& b, int64_t rays, bool with_depth) const {
-  Eigen::Vector3f bg;
+void CpuTrainer::composite(Batch& b, int64_t rays) const {
+  float bg[3];
   for (int a = 0; a < 3; ++a) bg[a] = sigmoid(background_[a]);
   parallelFor(
       rays,
       [&](int64_t r) {
-        float T = 1.f, c[3] = {0, 0, 0};
-        float depth = std::numeric_limits<float>::infinity();
-        for (int64_t j = b.kept_offset[r]; j < b.kept_offset[r + 1]; ++j) {
-          const int64_t s = b.src[j];
-          const float alpha = 1.f - std::exp(-b.sigma[s] * b.dt[s]);
-          const float w = T * alpha;
-          for (int a = 0; a < 3; ++a) c[a] += w * b.col_out(a, j);
-          if (with_depth && T >= 0.5f && T * (1 - alpha) < 0.5f) depth = b.t[s];
-          T *= 1 - alpha;
-        }
-        for (int a = 0; a < 3; ++a) b.color[3 * r + a] = c[a] + T * bg[a];
-        b.t_end[r] = T;
-        b.depth[r] = depth;
+        const int64_t s0 = b.offset[r], j0 = b.kept_offset[r];
+        b.t_end[r] = compositeRay(&b.sigma[s0], &b.dt[s0], b.col_out.data() + 3 * j0, b.kept[r], bg,
+                                  &b.color[3 * r]);
       },
       64);
 }
@@ -631,33 +621,26 @@ double CpuTrainer::backward(int64_t rays, int64_t compacted) {
   parallelFor(
       rays,
       [&](int64_t r) {
-        float g[3], C[3];
+        float g[3];
+        const float* C = &b.color[3 * r];
         float se = 0;
         for (int a = 0; a < 3; ++a) {
-          C[a] = b.color[3 * r + a];
           const float e = C[a] - b.target[3 * r + a];
           se += e * e;
           g[a] = scale * e;
         }
         b.ray_loss[r] = se;
-        float T = 1.f, acc[3] = {0, 0, 0};
-        for (int64_t j = b.kept_offset[r]; j < b.kept_offset[r + 1]; ++j) {
-          const int64_t s = b.src[j];
-          const float sigma = b.sigma[s], dt = b.dt[s];
-          const float alpha = 1.f - std::exp(-sigma * dt);
-          const float w = T * alpha, T_next = T - w;
-          float cg = 0, sg = 0;
-          for (int a = 0; a < 3; ++a) {
-            const float c = b.col_out(a, j);
-            b.d_col_out(a, j) = w * g[a] * c * (1 - c);
-            acc[a] += w * c;
-            cg += c * g[a];
-            sg += (C[a] - acc[a]) * g[a];
-          }
-          // d sigma / d raw = sigma for the (truncated) exponential activation.
-          b.d_sigma[j] = dt * (T_next * cg - sg) * sigma;
-          T = T_next;
+        // The kept samples of a ray are the first kept[r] of its marched ones.
+        const int64_t s0 = b.offset[r], j0 = b.kept_offset[r], n = b.kept[r];
+        float* d_rgb = b.d_col_out.data() + 3 * j0;
+        const float* rgb = b.col_out.data() + 3 * j0;
+        compositeRayBackward(&b.sigma[s0], &b.dt[s0], rgb, n, C, g, &b.d_sigma[j0], d_rgb);
+        for (int64_t i = 0; i < n; ++i) {
+          // Through the sigmoid of the colour and the exponential of the density.
+          for (int a = 0; a < 3; ++a) d_rgb[3 * i + a] *= rgb[3 * i + a] * (1 - rgb[3 * i + a]);
+          b.d_sigma[j0 + i] *= b.sigma[s0 + i];
         }
+        const float T = b.t_end[r];
         for (int a = 0; a < 3; ++a) b.bg_grad[3 * r + a] = T * g[a] * bg[a] * (1 - bg[a]);
       },
       64);
@@ -821,7 +804,7 @@ void CpuTrainer::step() {
   compact(batch_, rays);
   const int64_t compacted = batch_.kept_offset[rays];
   forwardColor(batch_, compacted);
-  composite(batch_, rays, false);
+  composite(batch_, rays);
   stats_.seconds_color += lap();
   const double loss = backward(rays, compacted);
   stats_.seconds_backward += lap();

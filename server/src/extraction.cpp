@@ -221,14 +221,21 @@ ExtractionResult extractGeometry(const RadianceFieldTrainer& field, const Camera
   } else {
     const MeshIndex index(r.mesh.vertices, r.mesh.triangles);
     const int nx = esdf_spec.dims.x(), ny = esdf_spec.dims.y(), nz = esdf_spec.dims.z();
+    const double near_surface = 2 * o.mesh_voxel_m;
     Progress progress("esdf", nx, "slices");
     tbb::parallel_for(0, nx, [&](int i) {
       for (int j = 0; j < ny; ++j)
         for (int k = 0; k < nz; ++k) {
           const Eigen::Vector3d p = esdf_spec.point(i, j, k);
-          const double d = index.distance(p);
-          const float s = field_grid.sample(p);
-          r.esdf.at(i, j, k) = float(s < 0 ? -d : d);
+          Eigen::Vector3d q;
+          int tri = -1;
+          const double d = index.closest(p, std::numeric_limits<double>::infinity(), &q, &tri);
+          bool inside = field_grid.sample(p) < 0;
+          // Within two density voxels of the surface the interpolated field and the mesh can
+          // disagree about the side; the side of the closest triangle decides there (OpenVDB's
+          // polygons face the positive, free side).
+          if (tri >= 0 && d < near_surface && d > 1e-9) inside = (p - q).dot(index.normal(tri)) < 0;
+          r.esdf.at(i, j, k) = float(inside ? -d : d);
         }
       progress.advance();
     });

@@ -249,6 +249,37 @@ void Mlp::backward(const Eigen::Ref<const MatrixXf>& in, const Eigen::Ref<const 
 
 // ---------------------------------------------------------------------------------------------
 
+float compositeRay(const float* sigma, const float* dt, const float* rgb, int64_t n,
+                   const float* bg, float* color) {
+  float T = 1.f, c[3] = {0, 0, 0};
+  for (int64_t i = 0; i < n; ++i) {
+    const float w = T * (1.f - std::exp(-sigma[i] * dt[i]));
+    for (int a = 0; a < 3; ++a) c[a] += w * rgb[3 * i + a];
+    T -= w;
+  }
+  for (int a = 0; a < 3; ++a) color[a] = c[a] + T * bg[a];
+  return T;
+}
+
+void compositeRayBackward(const float* sigma, const float* dt, const float* rgb, int64_t n,
+                          const float* color, const float* g, float* d_sigma, float* d_rgb) {
+  float T = 1.f, acc[3] = {0, 0, 0};
+  for (int64_t i = 0; i < n; ++i) {
+    const float w = T * (1.f - std::exp(-sigma[i] * dt[i]));
+    const float T_next = T - w;
+    float cg = 0, sg = 0;
+    for (int a = 0; a < 3; ++a) {
+      const float c = rgb[3 * i + a];
+      d_rgb[3 * i + a] = w * g[a];
+      acc[a] += w * c;
+      cg += c * g[a];
+      sg += (color[a] - acc[a]) * g[a];
+    }
+    d_sigma[i] = dt[i] * (T_next * cg - sg);
+    T = T_next;
+  }
+}
+
 void sphericalHarmonics16(float x, float y, float z, float* o) {
   const float xx = x * x, yy = y * y, zz = z * z, xy = x * y, yz = y * z, xz = x * z;
   o[0] = 0.28209479177f;

@@ -26,6 +26,13 @@ class MeshIndex {
   /// Euclidean distance from p to the nearest triangle, or max_m if none is closer; thread-safe.
   double distance(const Eigen::Vector3d& p,
                   double max_m = std::numeric_limits<double>::infinity()) const;
+  /// As distance(), and also the closest point and its triangle (-1 if none within max_m).
+  double closest(const Eigen::Vector3d& p, double max_m, Eigen::Vector3d* point,
+                 int* triangle) const;
+  /// Unnormalised normal (v1 - v0) x (v2 - v0) of a triangle.
+  Eigen::Vector3d normal(int triangle) const {
+    return (v1_[triangle] - v0_[triangle]).cross(v2_[triangle] - v0_[triangle]);
+  }
   /// Distance along the ray (unit direction) to the first hit in [t_near, t_far], or +inf.
   float intersect(const Eigen::Vector3f& origin, const Eigen::Vector3f& direction, float t_near,
                   float t_far) const;

@@ -105,6 +105,17 @@ class Mlp {
   std::vector<MatrixXf> weights_;
 };
 
+/// Volume rendering of one ray by alpha compositing (the seed paper's equations):
+/// alpha_i = 1 - exp(-sigma_i dt_i), T_i = prod_{j<i} (1 - alpha_j),
+/// C = sum_i T_i alpha_i c_i + T_n bg. Returns T_n; rgb holds 3 values per sample.
+float compositeRay(const float* sigma, const float* dt, const float* rgb, int64_t n,
+                   const float* bg, float* color);
+/// Given g = dL/dC for the ray composited to `color`, writes dL/dsigma_i and dL/dc_i (3 per
+/// sample) and returns nothing else: dC/dc_i = T_i alpha_i and
+/// dC/dsigma_i = dt_i (T_{i+1} c_i - S_i), S_i the colour composited behind sample i.
+void compositeRayBackward(const float* sigma, const float* dt, const float* rgb, int64_t n,
+                          const float* color, const float* g, float* d_sigma, float* d_rgb);
+
 /// Real spherical harmonics up to degree 4 (16 values) of a unit direction.
 void sphericalHarmonics16(float x, float y, float z, float* out);
 

@@ -1,0 +1,150 @@
+// Extraction on analytic density fields: distances, signs, the unobserved rule, PLY output.
+
+#include <gtest/gtest.h>
+
+#include <functional>
+#include <stdexcept>
+
+#include "ngpmpc/server/extraction.h"
+#include "ngpmpc/server/trainer.h"
+#include "ngpmpc/sim/mesh_shape.h"
+
+namespace ngpmpc::server {
+namespace {
+
+// A "trained field" whose density is given: very dense inside `solid`, nearly empty outside.
+class AnalyticField final : public RadianceFieldTrainer {
+ public:
+  explicit AnalyticField(std::function<bool(const Eigen::Vector3f&)> solid)
+      : solid_(std::move(solid)) {}
+  void step() override { throw std::logic_error("analytic field"); }
+  const TrainingStats& stats() const override { return stats_; }
+  void density(const float* xyz, int64_t n, float* sigma) const override {
+    for (int64_t i = 0; i < n; ++i)
+      sigma[i] = solid_(Eigen::Vector3f(xyz[3 * i], xyz[3 * i + 1], xyz[3 * i + 2])) ? 1e5f : 1e-2f;
+  }
+  void render(const float*, const float*, int64_t, float*, float*) const override {
+    throw std::logic_error("analytic field");
+  }
+  std::vector<Eigen::Isometry3d> refinedPoses() const override { return {}; }
+  const SceneBox& box() const override { return box_; }
+  const TrainerConfig& config() const override { return config_; }
+
+ private:
+  std::function<bool(const Eigen::Vector3f&)> solid_;
+  TrainingStats stats_;
+  SceneBox box_;
+  TrainerConfig config_;
+};
+
+const CameraIntrinsics kCamera = CameraIntrinsics::fromFov(320, 240, 70.0);
+
+std::vector<Eigen::Isometry3d> ring(const Eigen::Vector3d& target, double radius, double height,
+                                    int n) {
+  std::vector<Eigen::Isometry3d> poses;
+  for (int i = 0; i < n; ++i) {
+    const double a = 2 * M_PI * i / n;
+    poses.push_back(lookAt(
+        target + Eigen::Vector3d(radius * std::cos(a), radius * std::sin(a), height), target));
+  }
+  return poses;
+}
+
+TEST(Extraction, SphereOnTableGivesItsSignedDistance) {
+  const Eigen::Vector3f c(0.5f, 0.f, 0.05f);
+  AnalyticField field(
+      [&](const Eigen::Vector3f& p) { return p.z() < 0 || (p - c).norm() < 0.05f; });
+  const Eigen::AlignedBox3d ws(Eigen::Vector3d(0.4, -0.1, 0.0), Eigen::Vector3d(0.6, 0.1, 0.12));
+  const GridSpec spec = GridSpec::covering(ws.min(), ws.max(), 0.004);
+  ExtractionOptions o;
+  o.mesh_voxel_m = 0.002;
+  // The crevice under the sphere is hidden from every camera; here only distances are checked.
+  o.unobserved_free = true;
+  const ExtractionResult r =
+      extractGeometry(field, kCamera, ring(c.cast<double>(), 0.35, 0.3, 12), spec, ws, o);
+  ASSERT_GT(r.mesh.triangles.size(), 1000u);
+  EXPECT_LT(r.open_edge_share, 1e-3);
+  double worst = 0;
+  int64_t near = 0;
+  for (int i = 0; i < spec.dims.x(); ++i)
+    for (int j = 0; j < spec.dims.y(); ++j)
+      for (int k = 0; k < spec.dims.z(); ++k) {
+        const Eigen::Vector3d p = spec.point(i, j, k);
+        // min() of the two distances is exact outside; inside, only away from the contact
+        // point, where the union's boundary is the crevice rather than the nearer surface.
+        if ((p - Eigen::Vector3d(0.5, 0, 0)).norm() < 0.02) continue;
+        const double truth = std::min((p - c.cast<double>()).norm() - 0.05, p.z());
+        const double err = std::abs(r.esdf.at(i, j, k) - truth);
+        if (std::abs(truth) < 0.05) {
+          worst = std::max(worst, err);
+          ++near;
+        }
+        if (std::abs(truth) > 0.004) {
+          // Away from the surface the sign is right.
+          ASSERT_EQ(r.esdf.at(i, j, k) < 0, truth < 0) << p.transpose();
+        }
+      }
+  EXPECT_GT(near, 10000);
+  // A step-function density is located within a density voxel by marching cubes.
+  EXPECT_LT(worst, 0.0025);
+}
+
+// A wall stands between every camera and the box behind it.
+class HiddenBox : public ::testing::Test {
+ protected:
+  ExtractionResult run(bool unobserved_free) {
+    AnalyticField field([](const Eigen::Vector3f& p) {
+      const bool wall = p.x() > 0.5f && p.x() < 0.52f && std::abs(p.y()) < 0.2f && p.z() < 0.2f;
+      return p.z() < 0 || wall;
+    });
+    std::vector<Eigen::Isometry3d> poses;
+    for (double y : {-0.05, 0.0, 0.05})
+      for (double z : {0.06, 0.1})
+        poses.push_back(lookAt(Eigen::Vector3d(0.2, y, z), Eigen::Vector3d(0.6, y, z)));
+    ExtractionOptions o;
+    o.mesh_voxel_m = 0.004;
+    o.unobserved_free = unobserved_free;
+    return extractGeometry(field, kCamera, poses, GridSpec::covering(ws_.min(), ws_.max(), 0.005),
+                           ws_, o);
+  }
+  const Eigen::AlignedBox3d ws_{Eigen::Vector3d(0.3, -0.1, 0.0), Eigen::Vector3d(0.7, 0.1, 0.15)};
+};
+
+TEST_F(HiddenBox, UnseenSpaceIsOccupiedByDefault) {
+  const ExtractionResult r = run(false);
+  EXPECT_GT(r.unobserved_voxels, 0);
+  for (double x : {0.56, 0.6, 0.65})
+    for (double z : {0.03, 0.06, 0.1}) {
+      EXPECT_LT(r.esdf.sample(Eigen::Vector3d(x, 0.0, z)), 0.f) << x << " " << z;
+    }
+  // In front of the wall the cameras saw free space.
+  EXPECT_GT(r.esdf.sample(Eigen::Vector3d(0.4, 0.0, 0.06)), 0.05f);
+}
+
+TEST_F(HiddenBox, UnseenSpaceIsFreeWhenAsked) {
+  const ExtractionResult r = run(true);
+  EXPECT_EQ(r.unobserved_voxels, 0);
+  EXPECT_GT(r.esdf.sample(Eigen::Vector3d(0.6, 0.0, 0.06)), 0.03f);
+  EXPECT_LT(r.esdf.sample(Eigen::Vector3d(0.51, 0.0, 0.06)), 0.f);  // inside the wall
+}
+
+TEST(Ply, WrittenMeshReadsBackThroughAssimp) {
+  Mesh m;
+  m.vertices = {{0, 0, 0}, {1, 0, 0}, {0, 1, 0}, {0, 0, 1}};
+  m.triangles = {{0, 2, 1}, {0, 1, 3}, {0, 3, 2}, {1, 2, 3}};
+  const auto path = std::filesystem::temp_directory_path() / "ngpmpc_tetra.ply";
+  writePly(path, m);
+  const auto back = sim::loadMeshFile(path, 1.0);
+  EXPECT_EQ(back.triangles.size(), 4u);
+  EXPECT_EQ(back.vertices.size(), 4u);
+  EXPECT_DOUBLE_EQ(openEdgeShare(m, Eigen::AlignedBox3d(Eigen::Vector3d::Constant(-1),
+                                                        Eigen::Vector3d::Constant(2))),
+                   0.0);
+  m.triangles.pop_back();  // three of the six edges now have one triangle each
+  EXPECT_DOUBLE_EQ(openEdgeShare(m, Eigen::AlignedBox3d(Eigen::Vector3d::Constant(-1),
+                                                        Eigen::Vector3d::Constant(2))),
+                   0.5);
+}
+
+}  // namespace
+}  // namespace ngpmpc::server

@@ -1,0 +1,39 @@
+#pragma once
+// Small scenes and scans for the reconstruction tests.
+
+#include <filesystem>
+#include <string>
+
+#include "ngpmpc/sim/scan_render.h"
+#include "ngpmpc/sim/scene.h"
+
+namespace ngpmpc::server::test {
+
+/// A textured sphere of radius 5 cm standing on the table, no room, a 30 x 30 x 15 cm workspace.
+inline sim::Scene sphereScene() {
+  return sim::parseScene(R"({"format": "ngpmpc-scene/1", "name": "sphere",
+    "table": {"top_z": 0.0, "center": [0.5, 0.0], "size": [1.2, 0.9], "thickness": 0.04,
+              "material": {"texture": "wood", "color": [0.6, 0.45, 0.3], "color2": [0.35, 0.24, 0.14], "seed": 3}},
+    "workspace": {"min": [0.35, -0.15, 0.0], "max": [0.65, 0.15, 0.15]},
+    "objects": [{"name": "ball", "shape": {"type": "sphere", "radius": 0.05},
+                 "position": [0.5, 0.0, 0.0],
+                 "material": {"texture": "checker", "color": [0.9, 0.2, 0.1], "color2": [0.1, 0.3, 0.9], "seed": 7}}],
+    "environment": {"walls": false}})",
+                         ".");
+}
+
+/// Renders `views` clean views of the sphere scene at width x height into a fresh folder.
+inline std::filesystem::path renderSphereScan(const std::string& name, int views, int width,
+                                              int height) {
+  const std::filesystem::path dir = std::filesystem::temp_directory_path() / name;
+  std::filesystem::remove_all(dir);
+  sim::ScanRenderOptions o;
+  o.views = views;
+  o.trajectory = "orbit";
+  o.camera = CameraIntrinsics::fromFov(width, height, 60.0);
+  o.render.samples_per_pixel = 1;
+  sim::renderScan(sphereScene(), o, dir);
+  return dir / "transforms.json";
+}
+
+}  // namespace ngpmpc::server::test
