@@ -163,4 +163,37 @@ TEST(Cli, FitSpheresCoversTheBundledCapsules) {
   EXPECT_NE(r.output.find("panda_hand:"), std::string::npos);
 }
 
+TEST(Cli, ReconstructWritesMeshEsdfAndReport) {
+  const auto scan = kOut / "recon_scan";
+  std::filesystem::remove_all(scan);
+  Result r = run("render " + kScenes + "tabletop-2.json --out " + scan.string() +
+                 " --views 6 --width 64 --height 48 --spp 1");
+  ASSERT_EQ(r.status, 0) << r.output;
+  const auto out = kOut / "recon";
+  r = run("reconstruct " + (scan / "transforms.json").string() + " --out " + out.string() +
+          " --iterations 20 --samples-per-batch 8192 --workspace 0.4,-0.1,0.0,0.6,0.1,0.1"
+          " --mesh-voxel 0.005 --esdf-voxel 0.01 --holdout-every 3");
+  ASSERT_EQ(r.status, 0) << r.output;
+  EXPECT_NE(r.output.find("reconstructed 4 frames"), std::string::npos) << r.output;
+  const nlohmann::json rep = readJson(out / "report.json");
+  EXPECT_EQ(rep["settings"]["iterations"], 20);
+  EXPECT_EQ(rep["frames"]["held_out"], 2);
+  EXPECT_EQ(rep["extraction"]["unobserved"], "occupied");
+  for (const char* key : {"final_loss", "held_out_psnr_db", "mesh", "timings", "pose_refinement"})
+    EXPECT_TRUE(rep.contains(key)) << key;
+  for (const char* f : {"mesh.ply", "esdf.vdb", "esdf.esdf"})
+    EXPECT_TRUE(std::filesystem::exists(out / f)) << f;
+  // Bad input: a missing dataset, a malformed workspace, a bad option value.
+  r = run("reconstruct /nonexistent/transforms.json --out " + out.string());
+  EXPECT_NE(r.status, 0);
+  r = run("reconstruct " + (scan / "transforms.json").string() + " --out " + out.string() +
+          " --workspace 1,2,3");
+  EXPECT_EQ(r.status, 1);
+  EXPECT_NE(r.output.find("--workspace"), std::string::npos) << r.output;
+  r = run("reconstruct " + (scan / "transforms.json").string() + " --out " + out.string() +
+          " --unobserved maybe");
+  EXPECT_NE(r.status, 0);
+  EXPECT_NE(r.output.find("unobserved"), std::string::npos) << r.output;
+}
+
 }  // namespace
