@@ -464,11 +464,16 @@ void CpuTrainer::updateOccupancy(bool full) {
   double mean = 0;
   for (int64_t i = 0; i < g3; ++i) mean += occ_density_[i];
   mean /= double(g3);
-  const float thr = std::min(float(config_.occupancy_opacity / dt0_), float(mean));
+  // A cell is skipped when one marching step through it would be clearer than the opacity
+  // threshold (steps grow about twofold per cascade). During the first updates the mean density
+  // caps the threshold, as in instant-ngp, so that the untrained field does not empty the grid;
+  // later the mean would keep the faint haze of free space marked occupied.
+  float thr = float(config_.occupancy_opacity / dt0_);
+  if (iteration_ <= 16 * config_.occupancy_interval) thr = std::min(thr, float(mean));
   occupied_.clear();
   int64_t occupied0 = 0;
   for (int64_t cell = 0; cell < cells; ++cell) {
-    const bool on = occ_density_[cell] > thr;
+    const bool on = occ_density_[cell] > std::ldexp(thr, -int(cell / g3));
     occ_bits_[cell] = on;
     if (on) {
       occupied_.push_back(cell);
