@@ -361,6 +361,11 @@ int64_t CpuTrainer::march(const float* o, const float* d, float t_start, int64_t
   const float sqrt3 = 1.7320508f;
   float t = t_start;
   int64_t n = 0;
+  // Optical depth estimated from the occupancy grid's densities (each cell's largest seen
+  // value, so an overestimate): past this depth no sample can matter, and the march stops
+  // instead of running on through solid interiors.
+  constexpr float kStopDepth = 20.f;
+  float tau = 0;
   for (int guard = 0; n < max && guard < 1 << 16; ++guard) {
     const float p[3] = {o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]};
     const int c = cascadeOf(p);
@@ -377,6 +382,8 @@ int64_t CpuTrainer::march(const float* o, const float* d, float t_start, int64_t
       }
       ++n;
       t += dt;
+      tau += occ_density_[cell] * dt;
+      if (tau > kStopDepth) break;
     } else {
       // Skip to where the ray leaves this empty cell.
       float t_exit = std::numeric_limits<float>::infinity();
