@@ -34,6 +34,7 @@ struct MeshIndex::Query {
   const MeshIndex* index;
   Vector3d p;
   double best;
+  const char* skip;
   Vector3d point = Vector3d::Zero();
   int triangle = -1;
 };
@@ -42,6 +43,7 @@ bool MeshIndex::callback(RTCPointQueryFunctionArguments* args) {
   auto* q = static_cast<Query*>(args->userPtr);
   const unsigned t = args->primID;
   const MeshIndex& m = *q->index;
+  if (q->skip && q->skip[t]) return false;
   const Vector3d c = closestPointOnTriangle(q->p, m.v0_[t], m.v1_[t], m.v2_[t]);
   const double d = (c - q->p).norm();
   if (d < q->best) {
@@ -98,8 +100,9 @@ double MeshIndex::distance(const Vector3d& p, double max_m) const {
   return closest(p, max_m, nullptr, nullptr);
 }
 
-double MeshIndex::closest(const Vector3d& p, double max_m, Vector3d* point, int* triangle) const {
-  Query q{this, p, max_m};
+double MeshIndex::closest(const Vector3d& p, double max_m, Vector3d* point, int* triangle,
+                          const char* skip) const {
+  Query q{this, p, max_m, skip};
   RTCPointQuery query;
   query.x = float(p.x());
   query.y = float(p.y());

@@ -130,7 +130,7 @@ struct Batch {
   std::vector<float> origin, dir, target, t_start, sh;
   std::vector<int> frame;
   std::vector<int64_t> count, offset, kept, kept_offset;
-  std::vector<float> color, t_end, depth, ray_loss, bg_grad;
+  std::vector<float> color, t_end, ray_loss, bg_grad;
   // samples
   std::vector<float> unit, t, dt, sigma;
   std::vector<int> ray;
@@ -158,7 +158,6 @@ struct Batch {
     kept_offset.assign(rays + 1, 0);
     color.assign(3 * rays, 0);
     t_end.assign(rays, 0);
-    depth.assign(rays, 0);
     ray_loss.assign(rays, 0);
     bg_grad.assign(3 * rays, 0);
     unit.assign(3 * samples, 0);

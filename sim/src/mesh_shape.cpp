@@ -8,7 +8,6 @@
 #include <limits>
 #include <stdexcept>
 
-#include "ngpmpc/common/embree_device.h"
 #include "ngpmpc/common/mesh_index.h"
 
 namespace ngpmpc::sim {
@@ -47,84 +46,24 @@ TriangleMesh loadMeshFile(const std::filesystem::path& path, double scale) {
   return mesh;
 }
 
-struct MeshQueryAccess {
-  struct Query {
-    const MeshShape* shape;
-    Vector3d p;
-    double best;
-    bool skip_base;
-  };
-
-  static bool callback(RTCPointQueryFunctionArguments* args) {
-    auto* q = static_cast<Query*>(args->userPtr);
-    const unsigned t = args->primID;
-    const MeshShape& s = *q->shape;
-    if (q->skip_base && s.is_base_[t]) return false;
-    const double d = (closestPointOnTriangle(q->p, s.v0_[t], s.v1_[t], s.v2_[t]) - q->p).norm();
-    if (d < q->best) {
-      q->best = d;
-      // Embree keeps a float radius; pad it so that float rounding never prunes the answer.
-      args->query->radius = float(d * (1 + 1e-6) + 1e-7);
-      return true;
-    }
-    return false;
-  }
-};
-
 MeshShape::MeshShape(TriangleMesh mesh, double base_tolerance_m)
-    : mesh_(std::move(mesh)), winding_(mesh_) {
+    : mesh_(std::move(mesh)), winding_(mesh_), index_(mesh_.vertices, mesh_.triangles) {
   for (const Eigen::Vector3f& v : mesh_.vertices) bounds_.extend(v.cast<double>());
-  const size_t n = mesh_.triangles.size();
-  v0_.resize(n);
-  v1_.resize(n);
-  v2_.resize(n);
-  is_base_.resize(n);
-  for (size_t t = 0; t < n; ++t) {
+  is_base_.resize(mesh_.triangles.size());
+  for (size_t t = 0; t < mesh_.triangles.size(); ++t) {
     const Eigen::Vector3i& tri = mesh_.triangles[t];
-    v0_[t] = mesh_.vertices[tri[0]].cast<double>();
-    v1_[t] = mesh_.vertices[tri[1]].cast<double>();
-    v2_[t] = mesh_.vertices[tri[2]].cast<double>();
-    const Vector3d normal = (v1_[t] - v0_[t]).cross(v2_[t] - v0_[t]);
-    const bool flat = std::abs(v0_[t].z()) <= base_tolerance_m &&
-                      std::abs(v1_[t].z()) <= base_tolerance_m &&
-                      std::abs(v2_[t].z()) <= base_tolerance_m;
+    const Vector3d v0 = mesh_.vertices[tri[0]].cast<double>(),
+                   v1 = mesh_.vertices[tri[1]].cast<double>(),
+                   v2 = mesh_.vertices[tri[2]].cast<double>();
+    const Vector3d normal = (v1 - v0).cross(v2 - v0);
+    const bool flat = std::abs(v0.z()) <= base_tolerance_m &&
+                      std::abs(v1.z()) <= base_tolerance_m && std::abs(v2.z()) <= base_tolerance_m;
     is_base_[t] = flat && normal.z() < -0.9 * normal.norm();
   }
-  scene_ = rtcNewScene(embreeDevice());
-  rtcSetSceneBuildQuality(scene_, RTC_BUILD_QUALITY_HIGH);
-  RTCGeometry geom = rtcNewGeometry(embreeDevice(), RTC_GEOMETRY_TYPE_TRIANGLE);
-  auto* vb = static_cast<float*>(rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0,
-                                                         RTC_FORMAT_FLOAT3, 3 * sizeof(float),
-                                                         mesh_.vertices.size()));
-  auto* ib = static_cast<unsigned*>(rtcSetNewGeometryBuffer(
-      geom, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, 3 * sizeof(unsigned), n));
-  for (size_t v = 0; v < mesh_.vertices.size(); ++v)
-    for (int a = 0; a < 3; ++a) vb[3 * v + a] = mesh_.vertices[v][a];
-  for (size_t t = 0; t < n; ++t)
-    for (int a = 0; a < 3; ++a) ib[3 * t + a] = unsigned(mesh_.triangles[t][a]);
-  rtcCommitGeometry(geom);
-  rtcAttachGeometry(scene_, geom);
-  rtcReleaseGeometry(geom);
-  rtcCommitScene(scene_);
-  checkEmbree("MeshShape scene build");
-}
-
-MeshShape::~MeshShape() {
-  if (scene_) rtcReleaseScene(scene_);
 }
 
 double MeshShape::unsignedDistance(const Vector3d& p, bool skip_base, double max_m) const {
-  MeshQueryAccess::Query q{this, p, max_m, skip_base};
-  RTCPointQuery query;
-  query.x = float(p.x());
-  query.y = float(p.y());
-  query.z = float(p.z());
-  query.time = 0.f;
-  query.radius = float(std::min(max_m, 1e6) * (1 + 1e-6) + 1e-7);
-  RTCPointQueryContext context;
-  rtcInitPointQueryContext(&context);
-  rtcPointQuery(scene_, &query, &context, &MeshQueryAccess::callback, &q);
-  return q.best;
+  return index_.closest(p, max_m, nullptr, nullptr, skip_base ? is_base_.data() : nullptr);
 }
 
 double MeshShape::signedDistance(const Vector3d& p, bool open_base, double bound) const {

@@ -27,8 +27,9 @@ class MeshIndex {
   double distance(const Eigen::Vector3d& p,
                   double max_m = std::numeric_limits<double>::infinity()) const;
   /// As distance(), and also the closest point and its triangle (-1 if none within max_m).
-  double closest(const Eigen::Vector3d& p, double max_m, Eigen::Vector3d* point,
-                 int* triangle) const;
+  /// Triangles t with skip[t] != 0 are left out when `skip` is given.
+  double closest(const Eigen::Vector3d& p, double max_m, Eigen::Vector3d* point, int* triangle,
+                 const char* skip = nullptr) const;
   /// Unnormalised normal (v1 - v0) x (v2 - v0) of a triangle.
   Eigen::Vector3d normal(int triangle) const {
     return (v1_[triangle] - v0_[triangle]).cross(v2_[triangle] - v0_[triangle]);

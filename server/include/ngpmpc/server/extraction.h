@@ -48,10 +48,6 @@ Mesh marchingCubes(const DenseGrid& field);
 /// Share of the mesh's edges, with their midpoint inside `box`, that only one triangle uses.
 double openEdgeShare(const Mesh& mesh, const Eigen::AlignedBox3d& box);
 
-struct CameraView {
-  Eigen::Isometry3d T_base_camera;  ///< OpenCV axes
-};
-
 /// The whole chain on the ESDF grid `esdf_spec`.
 ExtractionResult extractGeometry(const RadianceFieldTrainer& field, const CameraIntrinsics& camera,
                                  const std::vector<Eigen::Isometry3d>& camera_poses,

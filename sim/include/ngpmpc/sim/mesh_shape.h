@@ -3,11 +3,10 @@
 // Distance: Embree closest-point queries; sign: the generalized winding number, so meshes that
 // are only nearly watertight (scanned objects) still have a well-defined inside.
 
-#include <embree3/rtcore.h>
-
 #include <filesystem>
 #include <memory>
 
+#include "ngpmpc/common/mesh_index.h"
 #include "ngpmpc/sim/shape.h"
 #include "ngpmpc/sim/winding_number.h"
 
@@ -21,7 +20,6 @@ class MeshShape final : public Shape {
  public:
   /// Triangles lying on z = 0 (within `base_tolerance_m`) and facing down form the base face.
   explicit MeshShape(TriangleMesh mesh, double base_tolerance_m = 5e-4);
-  ~MeshShape() override;
   MeshShape(const MeshShape&) = delete;
   MeshShape& operator=(const MeshShape&) = delete;
 
@@ -38,12 +36,10 @@ class MeshShape final : public Shape {
 
  private:
   TriangleMesh mesh_;
-  std::vector<Eigen::Vector3d> v0_, v1_, v2_;
   std::vector<char> is_base_;
   Eigen::AlignedBox3d bounds_;
   WindingNumber winding_;
-  RTCScene scene_ = nullptr;
-  friend struct MeshQueryAccess;
+  MeshIndex index_;
 };
 
 }  // namespace ngpmpc::sim
