@@ -4,7 +4,9 @@
 //
 //   ngp_threshold_sweep SCENE.json DIR/transforms.json [iterations] [thresholds...]
 
+#include <cmath>
 #include <cstdlib>
+#include <filesystem>
 #include <vector>
 
 #include "bench_util.h"
@@ -41,6 +43,28 @@ int main(int argc, char** argv) {
   });
   std::printf("%s: %d iterations in %.1f s, train psnr %.2f dB\n", scene.name.c_str(),
               config.iterations, train_s, trainer->stats().psnr);
+  // With the renderer's exact poses beside the scan: how far the given and the refined poses are
+  // from the truth.
+  const std::filesystem::path truth_path =
+      std::filesystem::path(argv[2]).parent_path() / "transforms_true.json";
+  if (std::filesystem::exists(truth_path)) {
+    const ScanDataset truth = readTransformsJson(truth_path);
+    const std::vector<Eigen::Isometry3d> refined = trainer->refinedPoses();
+    double given_t = 0, given_r = 0, ref_t = 0, ref_r = 0;
+    for (size_t n = 0; n < refined.size(); ++n) {
+      const Eigen::Isometry3d& T = truth.frames[n].T_base_camera;
+      const Eigen::Isometry3d eg = T.inverse() * dataset.frames[n].T_base_camera;
+      const Eigen::Isometry3d er = T.inverse() * refined[n];
+      given_t += eg.translation().norm();
+      given_r += Eigen::AngleAxisd(eg.linear()).angle();
+      ref_t += er.translation().norm();
+      ref_r += Eigen::AngleAxisd(er.linear()).angle();
+    }
+    const double k = 1.0 / double(refined.size());
+    std::printf("pose error against the truth: given %.2f mm %.3f deg, refined %.2f mm %.3f deg\n",
+                1e3 * given_t * k, given_r * k * 180 / M_PI, 1e3 * ref_t * k,
+                ref_r * k * 180 / M_PI);
+  }
   const GridSpec spec = sim::metricGrid(scene);
   const DenseGrid truth = sim::GroundTruth(scene).evaluate(spec, nullptr);
   std::printf(

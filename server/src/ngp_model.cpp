@@ -316,26 +316,28 @@ void DenseAdam::update(float* p, const float* g, int64_t n, const AdamConfig& c,
   }
 }
 
-SparseAdam::SparseAdam(int64_t entries, int features)
+SparseAdam::SparseAdam(int64_t entries, int features, double beta1, double beta2)
     : features_(features),
       m_(size_t(entries) * features, 0.f),
       v_(size_t(entries) * features, 0.f),
-      last_(size_t(entries), 0u) {}
+      last_(size_t(entries), 0u),
+      beta1_(beta1),
+      beta2_(beta2),
+      decay1_(kDecayTable),
+      decay2_(kDecayTable) {
+  // beta^k for the k steps since an entry's last update, looked up instead of pow(). Built
+  // here, not on first use: levels are updated from several threads at once.
+  for (int k = 0; k < kDecayTable; ++k) {
+    decay1_[k] = float(std::pow(beta1, k));
+    decay2_[k] = float(std::pow(beta2, k));
+  }
+}
 
 void SparseAdam::update(float* p, float* g, uint64_t* touched_bits,
                         const std::vector<uint32_t>& touched, int64_t entry_offset,
                         const AdamConfig& c, double lr, uint32_t step) {
-  if (decay1_.empty() || c.beta1 != beta1_ || c.beta2 != beta2_) {
-    // beta^k for the k steps since an entry's last update, looked up instead of pow().
-    beta1_ = c.beta1;
-    beta2_ = c.beta2;
-    decay1_.resize(kDecayTable);
-    decay2_.resize(kDecayTable);
-    for (int k = 0; k < kDecayTable; ++k) {
-      decay1_[k] = float(std::pow(c.beta1, k));
-      decay2_[k] = float(std::pow(c.beta2, k));
-    }
-  }
+  if (c.beta1 != beta1_ || c.beta2 != beta2_)
+    throw std::invalid_argument("SparseAdam: betas differ from those it was built with");
   const float b1 = float(c.beta1), b2 = float(c.beta2);
   const float c1 = float(1 - std::pow(c.beta1, double(step)));
   const float c2 = float(1 - std::pow(c.beta2, double(step)));

@@ -85,6 +85,30 @@ TEST(HashEncoding, GradientsMatchFiniteDifferences) {
   }
 }
 
+TEST(SparseAdam, MatchesDenseAdamWhenEveryEntryIsTouched) {
+  const int entries = 64, F = 2;
+  std::vector<float> dense(entries * F, 0.5f), sparse = dense, grad(entries * F);
+  DenseAdam d(entries * F);
+  SparseAdam s(entries, F);
+  AdamConfig c;
+  std::vector<uint64_t> bits(1, ~uint64_t(0));
+  std::vector<uint32_t> touched(entries);
+  for (int i = 0; i < entries; ++i) touched[i] = uint32_t(i);
+  std::mt19937 rng(5);
+  std::normal_distribution<float> g;
+  for (uint32_t step = 1; step <= 20; ++step) {
+    for (float& v : grad) v = g(rng);
+    std::vector<float> sparse_grad = grad;
+    d.update(dense.data(), grad.data(), entries * F, c, 1e-2, step);
+    s.update(sparse.data(), sparse_grad.data(), bits.data(), touched, 0, c, 1e-2, step);
+    // The sparse update leaves the gradient buffer zeroed and the bits clear.
+    for (float v : sparse_grad) ASSERT_EQ(v, 0.f);
+    ASSERT_EQ(bits[0], 0u);
+    bits[0] = ~uint64_t(0);
+  }
+  for (int i = 0; i < entries * F; ++i) EXPECT_NEAR(sparse[i], dense[i], 1e-5) << i;
+}
+
 TEST(HashEncoding, CoarseLevelsAreDenseFineLevelsHashed) {
   HashEncoding e(smallHash(), 3);
   EXPECT_TRUE(e.isDense(0));

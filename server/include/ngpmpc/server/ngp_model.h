@@ -142,7 +142,7 @@ class DenseAdam {
 /// cost nothing.
 class SparseAdam {
  public:
-  SparseAdam(int64_t entries, int features);
+  SparseAdam(int64_t entries, int features, double beta1 = 0.9, double beta2 = 0.99);
   /// Updates the touched entries of one level (indices local to the level, which starts at
   /// entry_offset), then zeroes their gradients and clears their bits in touched_bits.
   void update(float* params, float* grad, uint64_t* touched_bits,
@@ -154,7 +154,7 @@ class SparseAdam {
   int features_;
   std::vector<float> m_, v_;
   std::vector<uint32_t> last_;
-  double beta1_ = 0, beta2_ = 0;
+  double beta1_, beta2_;
   std::vector<float> decay1_, decay2_;
 };
 
