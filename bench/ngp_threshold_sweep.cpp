@@ -15,6 +15,7 @@
 #include "ngpmpc/server/reconstruct.h"
 #include "ngpmpc/sim/ground_truth.h"
 #include "ngpmpc/sim/metrics.h"
+#include "ngpmpc/sim/plots.h"
 
 using namespace ngpmpc;
 
@@ -32,6 +33,12 @@ int main(int argc, char** argv) {
   const CameraIntrinsics camera = data.intrinsics;
   server::TrainerConfig config;
   if (argc > 3) config.iterations = std::atoi(argv[3]);
+  // NGP_SWEEP_NO_POSES=1 keeps the given poses, NGP_SWEEP_POSE_LR sets their learning rate;
+  // NGP_SWEEP_PLOTS=DIR writes an SDF slice per threshold.
+  if (const char* e = std::getenv("NGP_SWEEP_NO_POSES"); e && *e == '1')
+    config.refine_poses = false;
+  const char* plots = std::getenv("NGP_SWEEP_PLOTS");
+  if (const char* e = std::getenv("NGP_SWEEP_POSE_LR")) config.pose_learning_rate = std::atof(e);
   std::vector<double> thresholds;
   for (int i = 4; i < argc; ++i) thresholds.push_back(std::atof(argv[i]));
   if (thresholds.empty()) thresholds = {5, 10, 20, 50, 100, 200};
@@ -66,7 +73,8 @@ int main(int argc, char** argv) {
                 ref_r * k * 180 / M_PI);
   }
   const GridSpec spec = sim::metricGrid(scene);
-  const DenseGrid truth = sim::GroundTruth(scene).evaluate(spec, nullptr);
+  const sim::GroundTruth gt(scene);
+  const DenseGrid truth = gt.evaluate(spec, nullptr);
   std::printf(
       "| threshold (1/m) | collision_pct | misclassification_pct | mean_l1_cm | max_l1_cm |\n");
   std::printf("| --- | --- | --- | --- | --- |\n");
@@ -76,6 +84,15 @@ int main(int argc, char** argv) {
     const server::ExtractionResult r =
         server::extractGeometry(*trainer, camera, trainer->refinedPoses(), spec, ws, eo);
     const sim::EsdfMetrics m = sim::computeEsdfMetrics(truth, r.esdf);
+    if (plots) {
+      std::filesystem::create_directories(plots);
+      for (double z : {0.01, 0.07})
+        sim::plotSdfSlice(
+            gt, r.esdf,
+            std::filesystem::path(plots) / ("slice_" + std::to_string(int(thr)) + "_" +
+                                            std::to_string(int(z * 100)) + "cm.png"),
+            z);
+    }
     std::printf("| %.1f | %.3f | %.3f | %.3f | %.3f |\n", thr, m.collision_pct,
                 m.misclassification_pct, m.mean_l1_cm, m.max_l1_cm);
     std::fflush(stdout);

@@ -471,11 +471,10 @@ void CpuTrainer::updateOccupancy(bool full) {
   for (int64_t i = 0; i < g3; ++i) mean += occ_density_[i];
   mean /= double(g3);
   // A cell is skipped when one marching step through it would be clearer than the opacity
-  // threshold (steps grow about twofold per cascade). During the first updates the mean density
-  // caps the threshold, as in instant-ngp, so that the untrained field does not empty the grid;
-  // later the mean would keep the faint haze of free space marked occupied.
-  float thr = float(config_.occupancy_opacity / dt0_);
-  if (iteration_ <= 16 * config_.occupancy_interval) thr = std::min(thr, float(mean));
+  // threshold (steps grow about twofold per cascade). The mean density caps the threshold, as in
+  // instant-ngp: without the cap a field that has not yet found its surfaces empties the grid
+  // and never recovers (measured: the sphere scan trained to nothing).
+  const float thr = std::min(float(config_.occupancy_opacity / dt0_), float(mean));
   occupied_.clear();
   int64_t occupied0 = 0;
   for (int64_t cell = 0; cell < cells; ++cell) {

@@ -127,7 +127,7 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
   const TrainingStats& stats = trainer->stats();
 
   t0 = Clock::now();
-  const double psnr = held_out.empty() ? std::nan("") : heldOutPsnr(*trainer, camera, held_out, 2);
+  const double psnr = held_out.empty() ? std::nan("") : heldOutPsnr(*trainer, camera, held_out, 4);
   timings["held_out_psnr_s"] = since(t0);
 
   // Geometry.

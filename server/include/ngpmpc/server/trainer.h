@@ -24,7 +24,7 @@ struct TrainerConfig {
   int color_hidden = 64;
   int color_layers = 2;
 
-  int iterations = 3000;
+  int iterations = 2000;            // about 7 minutes on 2 cores at the default batch
   int samples_per_batch = 1 << 16;  ///< rays per batch adapt to hold about this many samples
   int max_samples_per_ray = 1024;
   double learning_rate = 1e-2;
@@ -46,7 +46,7 @@ struct TrainerConfig {
 
   // Per-frame pose refinement (se(3) correction in the camera frame).
   bool refine_poses = true;
-  double pose_learning_rate = 2e-4;
+  double pose_learning_rate = 5e-5;  // 2e-4 made the poses worse (docs/RESULTS.md)
   double pose_start_fraction = 0.2;  ///< share of the iterations before poses start to move
 
   uint64_t seed = 1;
