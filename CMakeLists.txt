@@ -71,6 +71,7 @@ function(ngpmpc_add_test)
 endfunction()
 
 add_subdirectory(common)
+add_subdirectory(firmware_bridge)
 add_subdirectory(robot_client)
 add_subdirectory(sim)
 add_subdirectory(server)

@@ -15,7 +15,7 @@ add_library(ngpmpc_sim STATIC
   src/winding_number.cpp)
 target_include_directories(ngpmpc_sim PUBLIC include)
 target_link_libraries(ngpmpc_sim
-  PUBLIC ngpmpc_common ngpmpc_robot Eigen3::Eigen nlohmann_json::nlohmann_json embree opencv_core
+  PUBLIC ngpmpc_common ngpmpc_robot ngpmpc_bridge Eigen3::Eigen nlohmann_json::nlohmann_json embree opencv_core
   PRIVATE TBB::tbb assimp::assimp opencv_imgproc opencv_imgcodecs)
 ngpmpc_target_defaults(ngpmpc_sim)
 

@@ -1,15 +1,19 @@
 #pragma once
-// A simulated arm that tracks joint commands the way position-controlled drives do: each 1 kHz
-// drive cycle interpolates from the previous position command to the new one (with the velocity
-// command as feed-forward) and tracks that reference with a critically damped second-order loop,
-// with the drives' own position, velocity and acceleration limits enforced whatever is
-// commanded.
+// A simulated arm in-process: one simulated drive per joint (firmware_bridge's JointDrive, the
+// same model the firmware bridge runs), stepped at the drives' 1 kHz cycle. Each command is
+// interpolated over the time until the next one, with the drives' own position, velocity and
+// acceleration limits enforced whatever is commanded.
 
 #include <Eigen/Core>
+#include <vector>
 
+#include "ngpmpc/bridge/joint_drive.h"
 #include "ngpmpc/robot/robot_model.h"
 
 namespace ngpmpc::sim {
+
+/// The drive limits of `model`'s joints.
+std::vector<bridge::DriveLimits> driveLimits(const robot::RobotModel& model);
 
 class SimulatedArm {
  public:
@@ -21,9 +25,8 @@ class SimulatedArm {
   const Eigen::VectorXd& qd() const { return qd_; }
 
  private:
-  const robot::RobotModel& model_;
-  Eigen::VectorXd q_, qd_, q_cmd_prev_, qd_cmd_prev_;
-  double kp_, kd_;
+  std::vector<bridge::JointDrive> drives_;
+  Eigen::VectorXd q_, qd_;
 };
 
 }  // namespace ngpmpc::sim
