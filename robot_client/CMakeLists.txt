@@ -2,14 +2,18 @@ find_package(urdfdom REQUIRED)
 find_package(yaml-cpp REQUIRED)
 
 add_library(ngpmpc_robot STATIC
+  src/bus_reach.cpp
+  src/joint_bus_master.cpp
+  src/periodic_loop.cpp
   src/esdf_map.cpp
   src/ik.cpp
   src/mppi.cpp
   src/reach.cpp
+  src/reach_controller.cpp
   src/robot_model.cpp
   src/sphere_fit.cpp)
 target_include_directories(ngpmpc_robot PUBLIC include PRIVATE ${urdfdom_INCLUDE_DIRS})
-target_link_libraries(ngpmpc_robot PUBLIC ngpmpc_common Eigen3::Eigen
+target_link_libraries(ngpmpc_robot PUBLIC ngpmpc_common ngpmpc_bus Threads::Threads Eigen3::Eigen
                                    PRIVATE ${urdfdom_LIBRARIES} yaml-cpp TBB::tbb)
 target_compile_definitions(ngpmpc_robot PRIVATE
   NGPMPC_ROBOTS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/robots")
@@ -21,3 +25,11 @@ if(NGPMPC_BUILD_TESTS)
     LIBS ngpmpc_robot TBB::tbb)
   target_compile_definitions(robot_test PRIVATE NGPMPC_ROBOTS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/robots")
 endif()
+
+add_executable(ngpmpc-robot app/robot_main.cpp)
+target_link_libraries(ngpmpc-robot PRIVATE ngpmpc_robot ngpmpc_common spdlog::spdlog
+                                           nlohmann_json::nlohmann_json)
+if(TARGET CLI11::CLI11)
+  target_link_libraries(ngpmpc-robot PRIVATE CLI11::CLI11)
+endif()
+ngpmpc_target_defaults(ngpmpc-robot)

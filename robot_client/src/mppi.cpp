@@ -257,7 +257,7 @@ ControlStatus MppiController::step(const Eigen::VectorXd& q, const Eigen::Vector
     Scratch& s = main_scratch_;
     model_.linkPoses(q, &s.poses);
     const double err = (s.poses.back().translation() - goal_.translation()).norm();
-    noise_scale_ = std::clamp(err / options_.noise_radius_m, 0.1, 1.0);
+    noise_scale_ = std::clamp(err / options_.noise_radius_m, 0.02, 1.0);
     now_penetration = penetrationOf(s.poses);
   }
   const int K = options_.particles;

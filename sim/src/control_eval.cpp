@@ -8,7 +8,7 @@
 
 #include "ngpmpc/common/progress.h"
 #include "ngpmpc/robot/ik.h"
-#include "ngpmpc/robot/reach.h"
+#include "ngpmpc/robot/reach_controller.h"
 #include "ngpmpc/sim/simulated_arm.h"
 
 namespace ngpmpc::sim {
@@ -51,12 +51,10 @@ std::optional<AdmissiblePose> drawAdmissiblePose(const GroundTruth& truth,
   std::uniform_real_distribution<double> uy(s.workspace_min.y(), s.workspace_max.y());
   std::uniform_real_distribution<double> uyaw(-M_PI, M_PI);
   for (int draw = 0; draw < o.max_draws; ++draw) {
-    Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
-    // Gripper pointing straight down (tool z along -z of the base), random yaw about the vertical.
-    T.linear() = (Eigen::AngleAxisd(uyaw(rng), Eigen::Vector3d::UnitZ()) *
-                  Eigen::AngleAxisd(M_PI, Eigen::Vector3d::UnitX()))
-                     .toRotationMatrix();
-    T.translation() = Eigen::Vector3d(ux(rng), uy(rng), s.table.top_z + o.height_m);
+    // Gripper pointing straight down, random yaw about the vertical.
+    const double yaw = uyaw(rng);
+    const Eigen::Isometry3d T = robot::gripperDownPose(
+        Eigen::Vector3d(ux(rng), uy(rng), s.table.top_z + o.height_m), yaw);
     robot::IkOptions ik;
     ik.seed = rng();
     const auto q = robot::solveIk(
@@ -76,32 +74,17 @@ RunResult runReach(const GroundTruth& truth, const robot::RobotModel& model,
   robot::MppiOptions mo = o.mppi;
   mo.buffer_m = o.buffer_m;
   mo.dt_s = 1.0 / o.rate_hz;
-  robot::MppiController controller(model, map, mo);
+  robot::ReachController reach(model, map, mo);
+  reach.plan(start.q, goal.T_base_tcp, truth.scene().workspace_max.z() + 0.12, o.guidance,
+             o.seed);
   SimulatedArm arm(model, start.q);
-  const double safe_z = truth.scene().workspace_max.z() + 0.12;
-  // Guidance: a collision-free joint-space path through the legs' waypoints, planned on the
-  // controller's own map (never the ground truth). Without one, MPPI goes straight for the goal.
-  std::optional<robot::JointPathGuide> guide;
-  if (o.guidance) {
-    guide.emplace(
-        model, start.q, robot::liftTravelDescend(start.T_base_tcp, goal.T_base_tcp, safe_z),
-        [&](const Eigen::VectorXd& c) { return controller.clearance(c); }, o.buffer_m, o.seed);
-    if (!guide->valid()) guide.reset();
-  }
-  r.guided = guide.has_value();
+  r.guided = reach.guided();
   robot::JointCommand cmd{Eigen::VectorXd(model.dof()), Eigen::VectorXd(model.dof())};
   std::vector<Eigen::Isometry3d> poses;
   for (int step = 0; step < o.steps; ++step) {
     model.linkPoses(arm.q(), &poses);
-    const Eigen::Vector3d tcp = poses.back().translation();
-    r.tcp_path.push_back(tcp);
-    if (guide) {
-      const Eigen::VectorXd& ref = guide->reference(arm.q());
-      controller.setGoal(guide->referencePose(), &ref);
-    } else {
-      controller.setGoal(goal.T_base_tcp);
-    }
-    if (controller.step(arm.q(), arm.qd(), &cmd) != robot::ControlStatus::kOk) ++r.hold_steps;
+    r.tcp_path.push_back(poses.back().translation());
+    if (reach.step(arm.q(), arm.qd(), &cmd) != robot::ControlStatus::kOk) ++r.hold_steps;
     arm.advance(cmd.q, cmd.qd, 1.0 / o.rate_hz);
     double pen;
     minClearance(truth, model, arm.q(), &pen);

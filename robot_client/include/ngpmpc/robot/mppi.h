@@ -24,7 +24,7 @@ struct MppiOptions {
   int knots = 6;        ///< noise knots over the horizon, linearly interpolated (smooth noise)
   double noise_fraction = 0.12;  ///< noise sigma as a share of each joint's acceleration limit
   double noise_radius_m =
-      0.1;                   ///< within this of the goal the noise shrinks in proportion (to 10 %)
+      0.1;  ///< within this of the goal the noise shrinks in proportion (down to 2 %)
   double buffer_m = 0.01;    ///< clearance kept from obstacles by every sphere
   double w_position = 25.0;  ///< per metre of TCP position error
   double w_orientation = 3.0;  ///< per unit of (1 - cos) of the TCP rotation error

@@ -1,0 +1,260 @@
+#include "ngpmpc/robot/bus_reach.h"
+
+#include <algorithm>
+#include <array>
+#include <chrono>
+#include <cmath>
+#include <mutex>
+#include <stdexcept>
+#include <thread>
+
+namespace ngpmpc::robot {
+namespace {
+
+using bus::DriveRequest;
+using bus::DriveState;
+
+// Events from the control thread: codes into a preallocated single-producer ring.
+enum class Code { kStale, kDriveFault, kEmergencyStop, kRecovering, kResumed, kRefused, kBusy };
+struct RawEvent {
+  int64_t t_ns;
+  Code code;
+};
+
+class EventRing {
+ public:
+  void push(int64_t t, Code c) {  // control thread only
+    const uint64_t w = write_.load(std::memory_order_relaxed);
+    if (w - read_.load(std::memory_order_acquire) >= ring_.size()) return;  // full: drop
+    ring_[w % ring_.size()] = {t, c};
+    write_.store(w + 1, std::memory_order_release);
+  }
+  bool pop(RawEvent* e) {  // reader thread only
+    const uint64_t r = read_.load(std::memory_order_relaxed);
+    if (r == write_.load(std::memory_order_acquire)) return false;
+    *e = ring_[r % ring_.size()];
+    read_.store(r + 1, std::memory_order_release);
+    return true;
+  }
+
+ private:
+  std::array<RawEvent, 256> ring_{};
+  std::atomic<uint64_t> write_{0}, read_{0};
+};
+
+const char* describe(Code c) {
+  switch (c) {
+    case Code::kStale: return "joint states stale: stopped commanding motion, drives disabled";
+    case Code::kDriveFault: return "a drive reports a fault: stopped commanding motion";
+    case Code::kEmergencyStop:
+      return "emergency stop: holding; it is never cleared automatically";
+    case Code::kRecovering: return "states fresh again: resetting faults and enabling the drives";
+    case Code::kResumed: return "drives enabled: motion resumed";
+    case Code::kRefused: return "a command failed its finite/limit check and was not sent";
+    case Code::kBusy: return "the bus refused a frame";
+  }
+  return "?";
+}
+
+bool anyIn(const JointBusStates& s, DriveState d) {
+  for (DriveState x : s.state)
+    if (x == d) return true;
+  return false;
+}
+
+}  // namespace
+
+std::string BusReachOptions::validate() const {
+  auto range = [](const char* f, double v, double lo, double hi, const char* unit) {
+    if (std::isfinite(v) && v >= lo && v <= hi) return std::string();
+    return std::string(f) + " must be within [" + std::to_string(lo) + ", " + std::to_string(hi) +
+           "] " + unit + ", got " + std::to_string(v);
+  };
+  for (const std::string& e :
+       {range("rate_hz", rate_hz, 1, 1000, "Hz"), range("steps", steps, 1, 1e7, ""),
+        range("timeout_s", timeout_s, 0.1, 1e6, "s"),
+        range("startup_timeout_s", startup_timeout_s, 0.1, 600, "s"),
+        range("stale_ms", stale_ms, 5, 10000, "ms"),
+        range("recover_ms", recover_ms, 0, 60000, "ms"),
+        range("safe_z_m", safe_z_m, -10, 10, "m"), range("rt_priority", rt_priority, 0, 99, "")})
+    if (!e.empty()) return e;
+  return {};
+}
+
+BusReachResult runBusReach(bus::CanTransport& bus, const RobotModel& model, const EsdfMap& map,
+                           const MppiOptions& mppi_in, const Eigen::Isometry3d& T_goal,
+                           const BusReachOptions& o, const std::atomic<bool>& stop,
+                           const std::function<void(const BusReachEvent&)>& on_event) {
+  if (std::string e = o.validate(); !e.empty()) throw std::invalid_argument("reach: " + e);
+  BusReachResult result;
+  std::mutex events_mutex;
+  auto event = [&](int64_t t, const std::string& what) {
+    std::lock_guard<std::mutex> lock(events_mutex);
+    result.events.push_back({t, what});
+    if (on_event) on_event(result.events.back());
+  };
+  JointBusMasterOptions mo;
+  mo.stale_ms = o.stale_ms;
+  JointBusMaster master(bus, model.limits(), mo,
+                        [&](const std::string& line) { event(bus::monotonicNs(), line); });
+  master.start();
+  const int64_t t_start = bus::monotonicNs();
+  const int64_t startup_deadline = t_start + int64_t(o.startup_timeout_s * 1e9);
+  auto wait = [&](const std::function<bool()>& done) {
+    while (!done() && bus::monotonicNs() < startup_deadline && !stop.load())
+      std::this_thread::sleep_for(std::chrono::milliseconds(2));
+    return done();
+  };
+  if (!wait([&] { return master.health(bus::monotonicNs()) != BusHealth::kWaiting; }))
+    throw std::runtime_error("no state from every drive on " + bus.name() + " within " +
+                             std::to_string(o.startup_timeout_s) + " s: is ngpmpc-bridge running?");
+  // Plan while the drives still hold (planning can take longer than their watchdog).
+  JointBusStates st;
+  master.latest(&st);
+  Eigen::VectorXd q = st.q, qd = st.qd;
+  MppiOptions mppi = mppi_in;
+  mppi.dt_s = 1.0 / o.rate_hz;
+  ReachController reach(model, map, mppi);
+  reach.plan(q, T_goal, o.safe_z_m, o.guidance, o.seed);
+  result.guided = reach.guided();
+  event(bus::monotonicNs(), std::string("planned: ") +
+                                (reach.guided() ? "guided through lift, travel and descend"
+                                                : "straight to the goal"));
+  // Starting a reach is the operator's act: faults and emergency stops are cleared here.
+  if (anyIn(st, DriveState::kFault) || anyIn(st, DriveState::kEmergencyStop))
+    master.sendRequest(DriveRequest::kFaultReset);
+  master.sendRequest(DriveRequest::kEnable);
+  int64_t last_enable = bus::monotonicNs();
+  if (!wait([&] {
+        if (bus::monotonicNs() - last_enable > 200'000'000) {
+          master.sendRequest(DriveRequest::kEnable);
+          last_enable = bus::monotonicNs();
+        }
+        return master.allIn(DriveState::kEnabled);
+      }))
+    throw std::runtime_error("the drives on " + bus.name() + " did not enable within " +
+                             std::to_string(o.startup_timeout_s) + " s");
+  event(bus::monotonicNs(), "drives enabled: moving");
+
+  // The control loop, on its own thread.
+  enum class Mode { kRunning, kStopped, kEnabling } mode = Mode::kRunning;
+  EventRing ring;
+  JointCommand cmd{Eigen::VectorXd(model.dof()), Eigen::VectorXd(model.dof())};
+  const int64_t t_end = t_start + int64_t(o.timeout_s * 1e9);
+  int64_t fresh_since = 0, enable_sent = 0, last_heartbeat = 0;
+  bool estop_reported = false;
+  std::atomic<bool> loop_done{false};
+  PeriodicLoop loop(o.rate_hz);
+  std::thread control([&] {
+    if (o.rt_priority > 0) {  // before the loop starts: the event may allocate here
+      const std::string e = makeRealtime(o.rt_priority);
+      event(bus::monotonicNs(), e.empty() ? "control thread under SCHED_FIFO"
+                                          : "not real-time (" + e + "); running anyway");
+    }
+    loop.run([&](int64_t now) {
+      if (now - last_heartbeat >= 100'000'000) {
+        master.sendHeartbeat(mode == Mode::kRunning ? bus::NodeState::kRunning
+                                                    : bus::NodeState::kFault,
+                             uint32_t((now - t_start) / 1'000'000));
+        last_heartbeat = now;
+      }
+      if (stop.load() || now > t_end) return false;
+      const BusHealth h = master.health(bus::monotonicNs());
+      master.latest(&st);
+      switch (mode) {
+        case Mode::kRunning: {
+          if (h != BusHealth::kOk) {
+            master.sendRequest(DriveRequest::kDisable);
+            mode = Mode::kStopped;
+            fresh_since = 0;
+            ++result.interruptions;
+            ring.push(now, h == BusHealth::kDriveFault ? Code::kDriveFault : Code::kStale);
+            return true;
+          }
+          // Each state is up to one state period old: carry it forward to now.
+          q = st.q;
+          qd = st.qd;
+          const int64_t t_now = bus::monotonicNs();
+          for (int j = 0; j < bus::kJoints; ++j)
+            q[j] += qd[j] * std::clamp(double(t_now - st.received_ns[j]) * 1e-9, 0.0, 0.02);
+          if (reach.step(q, qd, &cmd) != ControlStatus::kOk) ++result.hold_steps;
+          if (!master.sendCommand(cmd.q, cmd.qd)) {
+            ++result.refused_commands;
+            ring.push(now, Code::kRefused);
+          }
+          return ++result.steps < o.steps;
+        }
+        case Mode::kStopped: {
+          if (h == BusHealth::kStale || h == BusHealth::kWaiting) {
+            fresh_since = 0;
+            return true;
+          }
+          if (anyIn(st, DriveState::kEmergencyStop)) {
+            if (!estop_reported) ring.push(now, Code::kEmergencyStop);
+            estop_reported = true;
+            return true;
+          }
+          estop_reported = false;
+          if (!o.auto_recover) return true;
+          if (fresh_since == 0) fresh_since = now;
+          if (now - fresh_since < int64_t(o.recover_ms * 1e6)) return true;
+          if (h == BusHealth::kDriveFault) master.sendRequest(DriveRequest::kFaultReset);
+          master.sendRequest(DriveRequest::kEnable);
+          enable_sent = now;
+          mode = Mode::kEnabling;
+          ring.push(now, Code::kRecovering);
+          return true;
+        }
+        case Mode::kEnabling: {
+          if (h == BusHealth::kStale || anyIn(st, DriveState::kEmergencyStop)) {
+            mode = Mode::kStopped;
+            fresh_since = 0;
+            return true;
+          }
+          if (master.allIn(DriveState::kEnabled)) {
+            reach.restart();
+            mode = Mode::kRunning;
+            ring.push(now, Code::kResumed);
+          } else if (now - enable_sent > 200'000'000) {
+            if (h == BusHealth::kDriveFault) master.sendRequest(DriveRequest::kFaultReset);
+            master.sendRequest(DriveRequest::kEnable);
+            enable_sent = now;
+          }
+          return true;
+        }
+      }
+      return true;
+    });
+    loop_done = true;
+  });
+  RawEvent raw;
+  while (!loop_done.load()) {
+    while (ring.pop(&raw)) event(raw.t_ns, describe(raw.code));
+    std::this_thread::sleep_for(std::chrono::milliseconds(2));
+  }
+  control.join();
+  while (ring.pop(&raw)) event(raw.t_ns, describe(raw.code));
+  result.completed = result.steps >= o.steps;
+  if (!result.completed)
+    result.stop_reason = stop.load() ? "stopped by signal" : "timeout before all steps were done";
+  // Done: the drives brake to rest and hold.
+  master.sendRequest(DriveRequest::kDisable);
+  const int64_t settle = bus::monotonicNs() + 1'000'000'000;
+  while (bus::monotonicNs() < settle) {
+    master.latest(&st);
+    bool rest = master.health(bus::monotonicNs()) != BusHealth::kStale;
+    for (int j = 0; j < bus::kJoints; ++j) rest = rest && st.holding[j] && std::abs(st.qd[j]) < 1e-3;
+    if (rest) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  }
+  master.latest(&st);
+  master.stop();
+  result.q_final = st.q;
+  result.tcp_final = model.tipPose(result.q_final).translation();
+  result.goal_error_m = (result.tcp_final - T_goal.translation()).norm();
+  result.loop = loop.stats();
+  result.bus = master.counters();
+  return result;
+}
+
+}  // namespace ngpmpc::robot
