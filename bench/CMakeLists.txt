@@ -6,3 +6,9 @@ foreach(name gt_esdf_bench render_bench mppi_bench ngp_trainer_bench ngp_thresho
   target_compile_definitions(${name} PRIVATE NGPMPC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
   ngpmpc_target_defaults(${name})
 endforeach()
+
+add_executable(joint_bus_soak joint_bus_soak.cpp)
+target_link_libraries(joint_bus_soak PRIVATE ngpmpc_robot ngpmpc_bus nlohmann_json::nlohmann_json)
+target_compile_definitions(joint_bus_soak PRIVATE NGPMPC_BRIDGE="$<TARGET_FILE:ngpmpc-bridge>")
+add_dependencies(joint_bus_soak ngpmpc-bridge)
+ngpmpc_target_defaults(joint_bus_soak)
