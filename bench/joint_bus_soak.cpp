@@ -7,7 +7,11 @@
 // command-to-state round trip: from a command's send time to the reception of the first state
 // of the same joint that the bridge sent after it.
 //
-//   joint_bus_soak [--minutes M] [--rate-hz R] [--bridge PATH]
+//   joint_bus_soak [--minutes M] [--rate-hz R] [--rt-priority P] [--bridge PATH]
+//
+// With --rt-priority both the master's loop and the bridge run under SCHED_FIFO. When a drive
+// disables itself (watchdog) the master counts it and enables it again, so one stall does not
+// end the measurement.
 
 #include <signal.h>
 #include <sys/wait.h>
@@ -36,15 +40,21 @@ using namespace ngpmpc;
 
 int main(int argc, char** argv) {
   double minutes = 10, rate_hz = 50;
+  int rt_priority = 0;
   std::string bridge_path = NGPMPC_BRIDGE;
   for (int i = 1; i + 1 < argc; i += 2) {
-    if (!std::strcmp(argv[i], "--minutes")) minutes = std::atof(argv[i + 1]);
-    else if (!std::strcmp(argv[i], "--rate-hz")) rate_hz = std::atof(argv[i + 1]);
-    else if (!std::strcmp(argv[i], "--bridge")) bridge_path = argv[i + 1];
+    if (!std::strcmp(argv[i], "--minutes"))
+      minutes = std::atof(argv[i + 1]);
+    else if (!std::strcmp(argv[i], "--rate-hz"))
+      rate_hz = std::atof(argv[i + 1]);
+    else if (!std::strcmp(argv[i], "--bridge"))
+      bridge_path = argv[i + 1];
+    else if (!std::strcmp(argv[i], "--rt-priority"))
+      rt_priority = std::atoi(argv[i + 1]);
   }
   bench::printMachine("joint_bus_soak");
-  std::printf("# %.1f min at %.0f Hz, states at 200 Hz, bridge %s\n", minutes, rate_hz,
-              bridge_path.c_str());
+  std::printf("# %.1f min at %.0f Hz, states at 200 Hz, SCHED_FIFO priority %d, bridge %s\n",
+              minutes, rate_hz, rt_priority, bridge_path.c_str());
   const std::string name = "soak-" + std::to_string(getpid());
   bus::MockBusControl::unlink(name);
   const std::string status = "/tmp/" + name + "-bridge.json";
@@ -52,7 +62,8 @@ int main(int argc, char** argv) {
   const pid_t bridge = fork();
   if (bridge == 0) {
     execl(bridge_path.c_str(), bridge_path.c_str(), "--bus", ("mock:" + name).c_str(),
-          "--status-json", status.c_str(), (char*)nullptr);
+          "--status-json", status.c_str(), "--rt-priority", std::to_string(rt_priority).c_str(),
+          (char*)nullptr);
     _exit(127);
   }
   auto master_bus = bus::openMockBus(name);
@@ -101,7 +112,13 @@ int main(int argc, char** argv) {
   master.sendRequest(bus::DriveRequest::kEnable);
   while (!master.allIn(bus::DriveState::kEnabled))
     std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  if (rt_priority > 0) {
+    const std::string e = robot::makeRealtime(rt_priority);
+    std::printf("# master loop: %s\n", e.empty() ? "SCHED_FIFO" : e.c_str());
+  }
   robot::PeriodicLoop loop(rate_hz);
+  uint64_t reenabled = 0;
+  int64_t last_enable = 0;
   const int64_t cycles = int64_t(minutes * 60 * rate_hz);
   int64_t k = 0;
   Eigen::VectorXd q(7), qd(7);
@@ -114,10 +131,14 @@ int main(int argc, char** argv) {
       qd[j] = amp * w * std::cos(w * t);
     }
     if (master.health(bus::monotonicNs()) != robot::BusHealth::kOk) ++unhealthy;
+    if (!master.allIn(bus::DriveState::kEnabled) && k - last_enable > 10) {
+      master.sendRequest(bus::DriveRequest::kEnable);  // a watchdog trip: count, enable again
+      ++reenabled;
+      last_enable = k;
+    }
     if (!master.sendCommand(q, qd)) ++refused;
     return ++k < cycles;
   });
-  std::this_thread::sleep_for(std::chrono::milliseconds(100));
   master.sendRequest(bus::DriveRequest::kDisable);
   std::this_thread::sleep_for(std::chrono::milliseconds(300));
   run = false;
@@ -137,22 +158,27 @@ int main(int argc, char** argv) {
   const robot::LoopStats& ls = loop.stats();
   const uint64_t sent = uint64_t(k) * 7;
   const uint64_t accepted = b["accepted_commands"].get<uint64_t>();
-  std::printf("cycles %lld, commands sent %llu, seen on the tap %llu, accepted by the bridge %llu\n",
-              (long long)k, (unsigned long long)sent, (unsigned long long)commands_seen,
-              (unsigned long long)accepted);
-  std::printf("states received %llu, lost (counter gaps) %llu, tap overruns %llu, bridge crc %d "
-              "sequence %d rejected %d watchdog %d\n",
-              (unsigned long long)states, (unsigned long long)lost,
-              (unsigned long long)tap->counters().overruns, b["crc_errors"].get<int>(),
-              b["sequence_errors"].get<int>(), b["rejected_commands"].get<int>(),
-              b["watchdog_trips"].get<int>());
+  const uint64_t ignored = b["ignored_commands"].get<uint64_t>();  // drive not enabled
+  std::printf(
+      "cycles %lld, commands sent %llu, seen on the tap %llu, accepted by the bridge %llu, "
+      "ignored while disabled %llu, re-enables %llu\n",
+      (long long)k, (unsigned long long)sent, (unsigned long long)commands_seen,
+      (unsigned long long)accepted, (unsigned long long)ignored, (unsigned long long)reenabled);
+  std::printf(
+      "states received %llu, lost (counter gaps) %llu, tap overruns %llu, bridge crc %d "
+      "sequence %d rejected %d watchdog %d\n",
+      (unsigned long long)states, (unsigned long long)lost,
+      (unsigned long long)tap->counters().overruns, b["crc_errors"].get<int>(),
+      b["sequence_errors"].get<int>(), b["rejected_commands"].get<int>(),
+      b["watchdog_trips"].get<int>());
   std::printf("frames lost: %llu\n",
-              (unsigned long long)(lost + tap->counters().overruns + (sent - accepted)));
-  std::printf("control loop: deadline misses %llu, worst jitter %.3f ms, mean jitter %.3f ms, "
-              "unhealthy cycles %llu, refused %llu\n",
-              (unsigned long long)ls.deadline_misses, ls.worst_jitter_ns * 1e-6,
-              ls.mean_jitter_ns * 1e-6, (unsigned long long)unhealthy,
-              (unsigned long long)refused);
+              (unsigned long long)(lost + tap->counters().overruns + (sent - commands_seen) +
+                                   (sent - accepted - ignored)));
+  std::printf(
+      "control loop: deadline misses %llu, worst jitter %.3f ms, mean jitter %.3f ms, "
+      "unhealthy cycles %llu, refused %llu\n",
+      (unsigned long long)ls.deadline_misses, ls.worst_jitter_ns * 1e-6, ls.mean_jitter_ns * 1e-6,
+      (unsigned long long)unhealthy, (unsigned long long)refused);
   std::printf("command-to-state round trip: p50 %.3f ms, p99 %.3f ms, max %.3f ms (n=%zu)\n",
               pct(0.5), pct(0.99), pct(1.0), round_trip_ms.size());
   return 0;

@@ -12,5 +12,12 @@ target_compile_definitions(hil_test PRIVATE
   NGPMPC_BRIDGE="$<TARGET_FILE:ngpmpc-bridge>"
   NGPMPC_ROBOT="$<TARGET_FILE:ngpmpc-robot>")
 add_dependencies(hil_test ngpmpc ngpmpc-bridge ngpmpc-robot)
+# Under the sanitizers the controller runs several times slower: fewer rollouts keep its step
+# inside the 20 ms period, in the reference run and over the bus alike.
+if(NGPMPC_SANITIZE)
+  target_compile_definitions(hil_test PRIVATE NGPMPC_HIL_PARTICLES=100)
+else()
+  target_compile_definitions(hil_test PRIVATE NGPMPC_HIL_PARTICLES=500)
+endif()
 # The cases share the machine's cores with their three processes: never beside other tests.
 set_tests_properties(${hil_test_TESTS} PROPERTIES RUN_SERIAL TRUE)

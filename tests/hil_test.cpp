@@ -127,7 +127,8 @@ class Hil : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
     fs::create_directories(kOut);
-    scene_ = new sim::Scene(sim::loadScene(fs::path(NGPMPC_SOURCE_DIR) / "sim/scenes/tabletop-1.json"));
+    scene_ =
+        new sim::Scene(sim::loadScene(fs::path(NGPMPC_SOURCE_DIR) / "sim/scenes/tabletop-1.json"));
     truth_ = new sim::GroundTruth(*scene_);
     model_ = new robot::RobotModel(robot::RobotModel::panda());
     esdf_ = kOut / "tabletop-1.vdb";
@@ -138,6 +139,7 @@ class Hil : public ::testing::Test {
     map_ = new robot::EsdfMap(readEsdfVdb(esdf_));
     // One admissible start and goal of the Table II protocol, and the in-process reference run.
     sim::ControlEvalOptions o;
+    o.mppi.particles = NGPMPC_HIL_PARTICLES;
     std::mt19937_64 rng(11);
     for (int attempt = 0; attempt < 10; ++attempt) {
       auto a = sim::drawAdmissiblePose(*truth_, *model_, o, rng);
@@ -150,8 +152,8 @@ class Hil : public ::testing::Test {
     }
     ASSERT_NE(start_, nullptr);
     reference_ = new sim::RunResult(sim::runReach(*truth_, *model_, *map_, *start_, *goal_, o));
-    ASSERT_TRUE(reference_->success) << "in-process reference run failed: error "
-                                     << reference_->goal_error_m;
+    ASSERT_TRUE(reference_->success)
+        << "in-process reference run failed: error " << reference_->goal_error_m;
   }
   static void TearDownTestSuite() { fs::remove_all(kOut); }
 
@@ -186,9 +188,13 @@ class Hil : public ::testing::Test {
                   std::atan2(R(1, 0), R(0, 0)));
     char safe_z[32];
     std::snprintf(safe_z, sizeof(safe_z), "%.9f", scene_->workspace_max.z() + 0.12);
-    std::vector<std::string> argv{NGPMPC_ROBOT, "reach",     "--bus",  "mock:" + bus_,
-                                  "--esdf",     esdf_,       "--goal", goal,
-                                  "--safe-z",   safe_z,      "--json", robotJson().string()};
+    std::vector<std::string> argv{NGPMPC_ROBOT,  "reach",
+                                  "--bus",       "mock:" + bus_,
+                                  "--esdf",      esdf_,
+                                  "--goal",      goal,
+                                  "--safe-z",    safe_z,
+                                  "--json",      robotJson().string(),
+                                  "--particles", std::to_string(NGPMPC_HIL_PARTICLES)};
     argv.insert(argv.end(), extra.begin(), extra.end());
     robot_ = std::make_unique<ChildProcess>(argv, (kOut / (bus_ + "-robot.log")).string());
   }
@@ -253,12 +259,12 @@ TEST_F(Hil, ReachOverTheBusEndsWhereTheInProcessSimulationEnds) {
   const nlohmann::json r = readJson(robotJson());
   const Eigen::Vector3d tcp = tcpOf(r);
   const Eigen::Vector3d expected = reference_->tcp_path.back();
-  std::printf("over the bus: goal error %.2f mm (in-process %.2f mm), %.3f mm from the "
-              "in-process end; worst jitter %.2f ms, %d deadline misses\n",
-              10 * r["goal_error_cm"].get<double>(), 1000 * reference_->goal_error_m,
-              1000 * (tcp - expected).norm(),
-              r["loop"]["worst_jitter_ms"].get<double>(),
-              r["loop"]["deadline_misses"].get<int>());
+  std::printf(
+      "over the bus: goal error %.2f mm (in-process %.2f mm), %.3f mm from the "
+      "in-process end; worst jitter %.2f ms, %d deadline misses\n",
+      10 * r["goal_error_cm"].get<double>(), 1000 * reference_->goal_error_m,
+      1000 * (tcp - expected).norm(), r["loop"]["worst_jitter_ms"].get<double>(),
+      r["loop"]["deadline_misses"].get<int>());
   EXPECT_LE((tcp - expected).norm(), 1e-3);
   EXPECT_EQ(maxPenetration(), 0.0);
   const nlohmann::json b = stopBridge();
@@ -283,8 +289,9 @@ TEST_F(Hil, ClientKilledDrivesRestWithinWatchdogPlusBrakingTime) {
   ASSERT_GE(t_rest, 0);
   const double ms = (t_rest - t_kill) * 1e-6;
   const double bound_ms = 100 + 1000 * braking_s;
-  std::printf("at rest and holding %.1f ms after the kill (bound %.1f ms + one 5 ms state period)\n",
-              ms, bound_ms);
+  std::printf(
+      "at rest and holding %.1f ms after the kill (bound %.1f ms + one 5 ms state period)\n", ms,
+      bound_ms);
   EXPECT_LE(ms, bound_ms + 5 + 3);  // + one state period and scheduling
   const nlohmann::json b = stopBridge();
   EXPECT_EQ(b["watchdog_trips"], 7);
@@ -422,10 +429,11 @@ TEST_F(Hil, RogueClientNeverMovesDrivesOutsideTheirLimits) {
     worst_vel = std::max(worst_vel, std::abs(m.velocity_rad_s) - lim.velocity[j]);
     moved = std::max(moved, std::abs(m.position_rad - start_->q[j]));
   }
-  std::printf("rogue client: worst excess over position limits %.2e rad, over velocity limits "
-              "%.2e rad/s; largest motion %.3f rad\n",
-              worst_pos, worst_vel, moved);
-  EXPECT_LE(worst_pos, 1e-5);   // the state's resolution
+  std::printf(
+      "rogue client: worst excess over position limits %.2e rad, over velocity limits "
+      "%.2e rad/s; largest motion %.3f rad\n",
+      worst_pos, worst_vel, moved);
+  EXPECT_LE(worst_pos, 1e-5);  // the state's resolution
   EXPECT_LE(worst_vel, 1e-4);
   EXPECT_GT(moved, 0.05);  // the valid part of the commands did move the drives
   const nlohmann::json b = stopBridge();

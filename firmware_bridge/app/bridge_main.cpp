@@ -13,6 +13,7 @@
 
 #include "ngpmpc/bridge/bridge.h"
 #include "ngpmpc/bus/mock_bus.h"
+#include "ngpmpc/robot/periodic_loop.h"
 #include "ngpmpc/robot/robot_model.h"
 
 namespace {
@@ -50,10 +51,14 @@ ngpmpc::bus::MockBusFaults parseFaults(const std::string& text) {
     if (eq == std::string::npos)
       throw std::invalid_argument("--fault: expected key=value, got '" + item + "'");
     const double v = parseList(item.substr(eq + 1), "--fault").at(0);
-    if (key == "drop") f.drop_rate = v;
-    else if (key == "corrupt") f.corrupt_rate = v;
-    else if (key == "duplicate") f.duplicate_rate = v;
-    else if (key == "delay_ms") f.delay_ms = v;
+    if (key == "drop")
+      f.drop_rate = v;
+    else if (key == "corrupt")
+      f.corrupt_rate = v;
+    else if (key == "duplicate")
+      f.duplicate_rate = v;
+    else if (key == "delay_ms")
+      f.delay_ms = v;
     else
       throw std::invalid_argument("--fault: unknown key '" + key +
                                   "' (drop, corrupt, duplicate, delay_ms)");
@@ -86,6 +91,9 @@ int main(int argc, char** argv) {
   app.add_option("--fault", faults,
                  "mock bus only: inject faults on the whole bus, e.g. drop=0.01,corrupt=0.01");
   app.add_option("--status-json", status_json, "write counters and final states here at exit");
+  int rt_priority = 0;
+  app.add_option("--rt-priority", rt_priority, "SCHED_FIFO priority of the drive loop, 0 = none")
+      ->check(CLI::Range(0, 99));
   CLI11_PARSE(app, argc, argv);
   spdlog::set_pattern("%Y-%m-%dT%H:%M:%S.%e %l ngpmpc-bridge %v");
   try {
@@ -111,6 +119,13 @@ int main(int argc, char** argv) {
     std::signal(SIGINT, onSignal);
     spdlog::info("bus={} joints={} state_rate_hz={} watchdog_ms={} started", bus->name(),
                  bridge.joints(), o.state_rate_hz, o.watchdog_ms);
+    if (rt_priority > 0) {
+      const std::string e = ngpmpc::robot::makeRealtime(rt_priority);
+      if (e.empty())
+        spdlog::info("drive loop under SCHED_FIFO priority {}", rt_priority);
+      else
+        spdlog::warn("not real-time ({}); running anyway", e);
+    }
     bridge.run(g_stop);
     const auto& c = bridge.counters();
     spdlog::info(

@@ -38,8 +38,8 @@ Bridge::Bridge(bus::CanTransport& bus, const std::vector<DriveLimits>& limits,
     throw std::invalid_argument("bridge options: " + e);
   if (limits.size() != size_t(bus::kJoints) || q0.size() != limits.size())
     throw std::invalid_argument("bridge: the joint bus carries " + std::to_string(bus::kJoints) +
-                                " joints, got " + std::to_string(limits.size()) +
-                                " limits and " + std::to_string(q0.size()) + " start positions");
+                                " joints, got " + std::to_string(limits.size()) + " limits and " +
+                                std::to_string(q0.size()) + " start positions");
   for (size_t j = 0; j < limits.size(); ++j) {
     const DriveLimits& l = limits[j];
     if (!(l.lower_rad < l.upper_rad) || !(l.velocity_rad_s > 0) || !(l.acceleration_rad_s2 > 0))
@@ -108,7 +108,8 @@ void Bridge::handleControl(const can_frame& f) {
   for (int j = 0; j < joints(); ++j) {
     Joint& jt = joints_[j];
     switch (m.request[j]) {
-      case bus::DriveRequest::kNone: break;
+      case bus::DriveRequest::kNone:
+        break;
       case bus::DriveRequest::kEnable:
         if (jt.state == DriveState::kDisabled && !stopping_) {
           jt.drive.resumeTracking();
@@ -157,9 +158,9 @@ void Bridge::handleCommand(const can_frame& f, int64_t now) {
     return;
   } else {
     const DriveLimits& l = jt.drive.limits();
-    const double reach = l.velocity_rad_s * options_.command_period_ms * 1e-3 *
-                             options_.jump_periods +
-                         options_.jump_allowance_rad;
+    const double reach =
+        l.velocity_rad_s * options_.command_period_ms * 1e-3 * options_.jump_periods +
+        options_.jump_allowance_rad;
     if (!std::isfinite(m.position_rad) || m.position_rad < l.lower_rad - 1e-6 ||
         m.position_rad > l.upper_rad + 1e-6)
       reason = "position outside the joint's limits";
@@ -200,8 +201,9 @@ void Bridge::cycle(int64_t now) {
     if (jt.state == DriveState::kEnabled && now - jt.last_command_ns > watchdog_ns) {
       ++counters_.watchdog_trips;
       jt.drive.brake();
-      setState(j, DriveState::kDisabled, "watchdog: no valid command for " +
-                                             std::to_string(int(options_.watchdog_ms)) + " ms");
+      setState(
+          j, DriveState::kDisabled,
+          "watchdog: no valid command for " + std::to_string(int(options_.watchdog_ms)) + " ms");
     }
     for (double left = elapsed_s; left > 1e-9; left -= cycle_s)
       jt.drive.step(std::min(left, cycle_s));
@@ -268,7 +270,10 @@ void Bridge::run(const std::atomic<bool>& stop) {
     while (!done()) {
       next += period;
       bus::ReceivedFrame rx;
-      for (;;) {
+      // Everything queued is handled before the cycle (after a stall of this process the
+      // watchdog must see the commands that did arrive), but at most a bus-second's worth of
+      // frames so that a flood cannot starve the drives' cycle.
+      for (int n = 0; n < 8192; ++n) {
         const bus::ReceiveStatus s = bus_.receive(&rx, next);
         if (s == bus::ReceiveStatus::kFrame) {
           handleFrame(rx.frame, rx.timestamp_ns);
@@ -281,10 +286,10 @@ void Bridge::run(const std::atomic<bool>& stop) {
         } else if (s == bus::ReceiveStatus::kFailed) {
           timespec ts{0, 1'000'000};
           nanosleep(&ts, nullptr);
-        } else {
           break;
+        } else {
+          break;  // timeout: nothing more before the next cycle (or, when late, nothing queued)
         }
-        if (bus::monotonicNs() >= next) break;
       }
       const int64_t now = bus::monotonicNs();
       cycle(now);

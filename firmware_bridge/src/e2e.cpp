@@ -26,11 +26,16 @@ void e2eProtect(uint32_t can_id, uint8_t counter, uint8_t data[8]) {
 
 const char* toString(E2eStatus s) {
   switch (s) {
-    case E2eStatus::kOk: return "ok";
-    case E2eStatus::kOkSomeLost: return "ok, some lost";
-    case E2eStatus::kRepeated: return "repeated";
-    case E2eStatus::kWrongSequence: return "wrong sequence";
-    case E2eStatus::kBadCrc: return "bad CRC";
+    case E2eStatus::kOk:
+      return "ok";
+    case E2eStatus::kOkSomeLost:
+      return "ok, some lost";
+    case E2eStatus::kRepeated:
+      return "repeated";
+    case E2eStatus::kWrongSequence:
+      return "wrong sequence";
+    case E2eStatus::kBadCrc:
+      return "bad CRC";
   }
   return "?";
 }

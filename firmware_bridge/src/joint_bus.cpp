@@ -18,7 +18,9 @@ std::vector<MessageSpec> buildSpecs() {
                kEmergencyStopId,
                8,
                "Master",
-               {crcSignal(), counterSignal(), {"Source", 16, 8, false, 1, 0, 0, 255, ""},
+               {crcSignal(),
+                counterSignal(),
+                {"Source", 16, 8, false, 1, 0, 0, 255, ""},
                 {"Reason", 24, 8, false, 1, 0, 0, 255, ""}}});
   MessageSpec control{"DriveControl", kDriveControlId, 8, "Master", {crcSignal(), counterSignal()}};
   for (int j = 0; j < kJoints; ++j)
@@ -31,7 +33,8 @@ std::vector<MessageSpec> buildSpecs() {
                  kJointCommandBaseId + uint32_t(j),
                  8,
                  "Master",
-                 {crcSignal(), counterSignal(),
+                 {crcSignal(),
+                  counterSignal(),
                   {"Position", 16, 24, true, 1e-6, 0, -8.388608, 8.388607, "rad"},
                   {"Velocity", 40, 20, true, 1e-5, 0, -5.24288, 5.24287, "rad/s"}}});
   // States: 10 urad, 0.1 mrad/s and 0.05 N m steps.
@@ -40,7 +43,9 @@ std::vector<MessageSpec> buildSpecs() {
                  kJointStateBaseId + uint32_t(j),
                  8,
                  "Bridge",
-                 {crcSignal(), counterSignal(), {"DriveState", 12, 2, false, 1, 0, 0, 3, ""},
+                 {crcSignal(),
+                  counterSignal(),
+                  {"DriveState", 12, 2, false, 1, 0, 0, 3, ""},
                   {"Holding", 14, 1, false, 1, 0, 0, 1, ""},
                   {"LimitActive", 15, 1, false, 1, 0, 0, 1, ""},
                   {"Position", 16, 20, true, 1e-5, 0, -5.24288, 5.24287, "rad"},
@@ -57,13 +62,17 @@ std::vector<MessageSpec> buildSpecs() {
                  b.id,
                  8,
                  b.sender,
-                 {crcSignal(), counterSignal(), {"NodeState", 16, 8, false, 1, 0, 0, 3, ""},
+                 {crcSignal(),
+                  counterSignal(),
+                  {"NodeState", 16, 8, false, 1, 0, 0, 3, ""},
                   {"Uptime", 24, 32, false, 1, 0, 0, 4294967295.0, "ms"}}});
   m.push_back({"BridgeDiagnostics",
                kBridgeDiagnosticsId,
                8,
                "Bridge",
-               {crcSignal(), counterSignal(), {"CrcErrors", 16, 16, false, 1, 0, 0, 65535, ""},
+               {crcSignal(),
+                counterSignal(),
+                {"CrcErrors", 16, 16, false, 1, 0, 0, 65535, ""},
                 {"SequenceErrors", 32, 16, false, 1, 0, 0, 65535, ""},
                 {"RejectedCommands", 48, 16, false, 1, 0, 0, 65535, ""}}});
   return m;
@@ -76,8 +85,8 @@ bool frameIs(const can_frame& f, uint32_t id) {
 
 // Fills a frame from (signal name, value) pairs of message `id`; then E2E protection.
 template <size_t N>
-bool encodeFields(uint32_t id, uint8_t counter, const std::array<std::pair<const char*, double>, N>& v,
-                  can_frame* f) {
+bool encodeFields(uint32_t id, uint8_t counter,
+                  const std::array<std::pair<const char*, double>, N>& v, can_frame* f) {
   const MessageSpec* spec = findMessage(id);
   uint64_t bits = 0;
   for (const auto& [name, value] : v)
@@ -141,10 +150,14 @@ bool writeSignal(double value, const SignalSpec& s, uint64_t* bits) {
 
 const char* toString(DriveState s) {
   switch (s) {
-    case DriveState::kDisabled: return "disabled";
-    case DriveState::kEnabled: return "enabled";
-    case DriveState::kFault: return "fault";
-    case DriveState::kEmergencyStop: return "emergency stop";
+    case DriveState::kDisabled:
+      return "disabled";
+    case DriveState::kEnabled:
+      return "enabled";
+    case DriveState::kFault:
+      return "fault";
+    case DriveState::kEmergencyStop:
+      return "emergency stop";
   }
   return "?";
 }

@@ -48,8 +48,7 @@ void JointDrive::command(double q, double qd, double period) {
   start_v_ = ref_v;
   const bool valid = std::isfinite(q) && std::isfinite(qd);
   target_q_ = valid ? std::clamp(q, limits_.lower_rad, limits_.upper_rad) : start_q_;
-  target_v_ =
-      valid ? std::clamp(qd, -limits_.velocity_rad_s, limits_.velocity_rad_s) : 0.0;
+  target_v_ = valid ? std::clamp(qd, -limits_.velocity_rad_s, limits_.velocity_rad_s) : 0.0;
   period_ = std::max(period, 1e-4);
   elapsed_ = 0;
   motion_ = DriveMotion::kTracking;

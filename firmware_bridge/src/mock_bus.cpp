@@ -77,8 +77,7 @@ Ring* mapRing(const std::string& name) {
     fd = ::open(path.c_str(), O_RDWR | O_CLOEXEC);
   }
   if (fd < 0)
-    throw std::runtime_error("mock bus " + name + ": cannot open " + path + ": " +
-                             strerror(errno));
+    throw std::runtime_error("mock bus " + name + ": cannot open " + path + ": " + strerror(errno));
   // A joiner may arrive while the creator is still sizing the file: wait for it briefly.
   struct stat st {};
   for (int i = 0; i < 1000 && ::fstat(fd, &st) == 0 && size_t(st.st_size) < sizeof(Ring); ++i)
@@ -301,7 +300,8 @@ std::string MockBusFaults::validate() const {
 
 void validateMockBusName(const std::string& name) {
   bool ok = !name.empty() && name.size() <= 64;
-  for (char c : name) ok = ok && (std::isalnum(static_cast<unsigned char>(c)) || c == '_' || c == '-');
+  for (char c : name)
+    ok = ok && (std::isalnum(static_cast<unsigned char>(c)) || c == '_' || c == '-');
   if (!ok)
     throw std::invalid_argument("mock bus name '" + name +
                                 "' must be 1 to 64 characters of [A-Za-z0-9_-]");
@@ -322,7 +322,8 @@ MockBusControl::~MockBusControl() {
 }
 
 void MockBusControl::setFaults(const MockBusFaults& f) {
-  if (std::string e = f.validate(); !e.empty()) throw std::invalid_argument("mock bus faults: " + e);
+  if (std::string e = f.validate(); !e.empty())
+    throw std::invalid_argument("mock bus faults: " + e);
   Header& h = map_->ring->header;
   h.drop_ppm = ppm(f.drop_rate);
   h.corrupt_ppm = ppm(f.corrupt_rate);
@@ -345,7 +346,7 @@ void MockBusControl::partition(double duration_ms) {
 
 MockBusStats MockBusControl::stats() const {
   const Header& h = map_->ring->header;
-  return {h.published.load(),   h.dropped.load(),     h.corrupted.load(),
+  return {h.published.load(),  h.dropped.load(),     h.corrupted.load(),
           h.duplicated.load(), h.partitioned.load(), h.refused_bus_off.load()};
 }
 

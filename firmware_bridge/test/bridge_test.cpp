@@ -156,7 +156,7 @@ TEST_F(Fixture, CorruptFramesAreRejectedAndCountedRepeatedFailuresFault) {
   EXPECT_EQ(bridge.counters().crc_errors, 1u);
   EXPECT_EQ(bridge.counters().accepted_commands, 0u);
   EXPECT_EQ(bridge.state(2), DriveState::kEnabled);  // one failure does not fault
-  command(2, 0.1);                                    // a good one clears the run
+  command(2, 0.1);                                   // a good one clears the run
   EXPECT_EQ(bridge.counters().accepted_commands, 1u);
   for (int k = 0; k < 3; ++k) {
     ASSERT_TRUE(bus::encode(bus::JointCommandMsg{2, 0.1, 0}, cmd_counter[2]++, &f));
@@ -183,7 +183,7 @@ TEST_F(Fixture, CorruptFramesAreRejectedAndCountedRepeatedFailuresFault) {
 
 TEST_F(Fixture, OutOfLimitAndJumpingCommandsAreRejected) {
   enable();
-  command(0, 1.99);  // within limits but a jump of 1.9 rad
+  command(0, 1.99);      // within limits but a jump of 1.9 rad
   command(1, 0.1, 2.5);  // velocity beyond 2 rad/s
   can_frame f;
   ASSERT_TRUE(bus::encode(bus::JointCommandMsg{3, 5.0, 0}, cmd_counter[3]++, &f));

@@ -135,8 +135,13 @@ TEST(Dbc, CodecBytesEqualPackingByTheDbc) {
     EXPECT_NEAR(back.position_rad, c.position_rad, 0.5e-6);
     EXPECT_NEAR(back.velocity_rad_s, c.velocity_rad_s, 0.5e-5);
     // State
-    JointStateMsg s{j,           DriveState(rng() % 4), bool(rng() % 2), bool(rng() % 2),
-                    -5 + 10 * u(rng), -3 + 6 * u(rng), -100 + 200 * u(rng)};
+    JointStateMsg s{j,
+                    DriveState(rng() % 4),
+                    bool(rng() % 2),
+                    bool(rng() % 2),
+                    -5 + 10 * u(rng),
+                    -3 + 6 * u(rng),
+                    -100 + 200 * u(rng)};
     ASSERT_TRUE(encode(s, counter, &f));
     const DbcMessage& ds = dbc.at(kJointStateBaseId + j);
     uint8_t es[8] = {};

@@ -115,9 +115,12 @@ TEST(MockBus, InjectedDropCorruptionAndDuplication) {
     while (rx->receive(&r, in(0)) == ReceiveStatus::kFrame) {
       ++received;
       E2eChecker c;
-      if (c.check(0x101, r.frame.data) == E2eStatus::kBadCrc) ++corrupt;
-      else if (valueOf(r.frame) == last) ++duplicates;
-      else last = valueOf(r.frame);
+      if (c.check(0x101, r.frame.data) == E2eStatus::kBadCrc)
+        ++corrupt;
+      else if (valueOf(r.frame) == last)
+        ++duplicates;
+      else
+        last = valueOf(r.frame);
     }
   }
   const MockBusStats s = control.stats();

@@ -22,8 +22,7 @@ can_frame errorFrame(canid_t cls, uint8_t crtl = 0) {
 
 TEST(SocketCan, ErrorFramesMoveTheBusState) {
   EXPECT_EQ(nextBusState(BusState::kErrorActive, errorFrame(CAN_ERR_BUSOFF)), BusState::kBusOff);
-  EXPECT_EQ(nextBusState(BusState::kBusOff, errorFrame(CAN_ERR_RESTARTED)),
-            BusState::kErrorActive);
+  EXPECT_EQ(nextBusState(BusState::kBusOff, errorFrame(CAN_ERR_RESTARTED)), BusState::kErrorActive);
   EXPECT_EQ(nextBusState(BusState::kErrorActive, errorFrame(CAN_ERR_CRTL, CAN_ERR_CRTL_TX_PASSIVE)),
             BusState::kErrorPassive);
   EXPECT_EQ(nextBusState(BusState::kErrorPassive, errorFrame(CAN_ERR_CRTL, CAN_ERR_CRTL_ACTIVE)),

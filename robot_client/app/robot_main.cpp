@@ -97,6 +97,10 @@ int main(int argc, char** argv) {
   reach->add_option("--timeout-s", o.timeout_s, "give up after this long")->capture_default_str();
   reach->add_option("--safe-z", safe_z, "travel height of the guide (default: map top + 0.12 m)");
   reach->add_option("--seed", o.seed, "controller seed")->capture_default_str();
+  ngpmpc::robot::MppiOptions mppi;
+  reach->add_option("--particles", mppi.particles, "MPPI rollouts per step")
+      ->capture_default_str()
+      ->check(CLI::Range(8, 100000));
   reach->add_option("--rt-priority", o.rt_priority, "SCHED_FIFO priority, 0 = none")
       ->capture_default_str();
   reach->add_flag("--no-guidance", no_guidance, "MPPI straight for the goal");
@@ -123,11 +127,10 @@ int main(int argc, char** argv) {
     auto bus = ngpmpc::bus::openTransport(bus_spec);
     std::signal(SIGTERM, onSignal);
     std::signal(SIGINT, onSignal);
-    spdlog::info("bus={} goal={},{},{} steps={} rate_hz={} started", bus->name(), g[0], g[1],
-                 g[2], o.steps, o.rate_hz);
+    spdlog::info("bus={} goal={},{},{} steps={} rate_hz={} started", bus->name(), g[0], g[1], g[2],
+                 o.steps, o.rate_hz);
     const auto result = ngpmpc::robot::runBusReach(
-        *bus, model, map, ngpmpc::robot::MppiOptions{}, goal, o, g_stop,
-        [](const ngpmpc::robot::BusReachEvent& e) {
+        *bus, model, map, mppi, goal, o, g_stop, [](const ngpmpc::robot::BusReachEvent& e) {
           spdlog::info("t_mono_ns={} event=\"{}\"", e.t_ns, e.what);
         });
     spdlog::info(

@@ -44,14 +44,20 @@ class EventRing {
 
 const char* describe(Code c) {
   switch (c) {
-    case Code::kStale: return "joint states stale: stopped commanding motion, drives disabled";
-    case Code::kDriveFault: return "a drive reports a fault: stopped commanding motion";
+    case Code::kStale:
+      return "joint states stale: stopped commanding motion, drives disabled";
+    case Code::kDriveFault:
+      return "a drive reports a fault: stopped commanding motion";
     case Code::kEmergencyStop:
       return "emergency stop: holding; it is never cleared automatically";
-    case Code::kRecovering: return "states fresh again: resetting faults and enabling the drives";
-    case Code::kResumed: return "drives enabled: motion resumed";
-    case Code::kRefused: return "a command failed its finite/limit check and was not sent";
-    case Code::kBusy: return "the bus refused a frame";
+    case Code::kRecovering:
+      return "states fresh again: resetting faults and enabling the drives";
+    case Code::kResumed:
+      return "drives enabled: motion resumed";
+    case Code::kRefused:
+      return "a command failed its finite/limit check and was not sent";
+    case Code::kBusy:
+      return "the bus refused a frame";
   }
   return "?";
 }
@@ -75,8 +81,8 @@ std::string BusReachOptions::validate() const {
         range("timeout_s", timeout_s, 0.1, 1e6, "s"),
         range("startup_timeout_s", startup_timeout_s, 0.1, 600, "s"),
         range("stale_ms", stale_ms, 5, 10000, "ms"),
-        range("recover_ms", recover_ms, 0, 60000, "ms"),
-        range("safe_z_m", safe_z_m, -10, 10, "m"), range("rt_priority", rt_priority, 0, 99, "")})
+        range("recover_ms", recover_ms, 0, 60000, "ms"), range("safe_z_m", safe_z_m, -10, 10, "m"),
+        range("rt_priority", rt_priority, 0, 99, "")})
     if (!e.empty()) return e;
   return {};
 }
@@ -117,9 +123,9 @@ BusReachResult runBusReach(bus::CanTransport& bus, const RobotModel& model, cons
   ReachController reach(model, map, mppi);
   reach.plan(q, T_goal, o.safe_z_m, o.guidance, o.seed);
   result.guided = reach.guided();
-  event(bus::monotonicNs(), std::string("planned: ") +
-                                (reach.guided() ? "guided through lift, travel and descend"
-                                                : "straight to the goal"));
+  event(bus::monotonicNs(),
+        std::string("planned: ") +
+            (reach.guided() ? "guided through lift, travel and descend" : "straight to the goal"));
   // Starting a reach is the operator's act: faults and emergency stops are cleared here.
   if (anyIn(st, DriveState::kFault) || anyIn(st, DriveState::kEmergencyStop))
     master.sendRequest(DriveRequest::kFaultReset);
@@ -153,9 +159,9 @@ BusReachResult runBusReach(bus::CanTransport& bus, const RobotModel& model, cons
     }
     loop.run([&](int64_t now) {
       if (now - last_heartbeat >= 100'000'000) {
-        master.sendHeartbeat(mode == Mode::kRunning ? bus::NodeState::kRunning
-                                                    : bus::NodeState::kFault,
-                             uint32_t((now - t_start) / 1'000'000));
+        master.sendHeartbeat(
+            mode == Mode::kRunning ? bus::NodeState::kRunning : bus::NodeState::kFault,
+            uint32_t((now - t_start) / 1'000'000));
         last_heartbeat = now;
       }
       if (stop.load() || now > t_end) return false;
@@ -243,7 +249,8 @@ BusReachResult runBusReach(bus::CanTransport& bus, const RobotModel& model, cons
   while (bus::monotonicNs() < settle) {
     master.latest(&st);
     bool rest = master.health(bus::monotonicNs()) != BusHealth::kStale;
-    for (int j = 0; j < bus::kJoints; ++j) rest = rest && st.holding[j] && std::abs(st.qd[j]) < 1e-3;
+    for (int j = 0; j < bus::kJoints; ++j)
+      rest = rest && st.holding[j] && std::abs(st.qd[j]) < 1e-3;
     if (rest) break;
     std::this_thread::sleep_for(std::chrono::milliseconds(5));
   }

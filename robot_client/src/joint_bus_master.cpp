@@ -13,10 +13,14 @@ std::string JointBusMasterOptions::validate() const {
 
 const char* toString(BusHealth h) {
   switch (h) {
-    case BusHealth::kWaiting: return "waiting for joint states";
-    case BusHealth::kOk: return "ok";
-    case BusHealth::kStale: return "joint states stale";
-    case BusHealth::kDriveFault: return "drive fault";
+    case BusHealth::kWaiting:
+      return "waiting for joint states";
+    case BusHealth::kOk:
+      return "ok";
+    case BusHealth::kStale:
+      return "joint states stale";
+    case BusHealth::kDriveFault:
+      return "drive fault";
   }
   return "?";
 }

@@ -57,8 +57,7 @@ std::string makeRealtime(int priority) {
   p.sched_priority = priority;
   if (int e = pthread_setschedparam(pthread_self(), SCHED_FIFO, &p); e != 0)
     return std::string("SCHED_FIFO priority ") + std::to_string(priority) + ": " + strerror(e);
-  if (mlockall(MCL_CURRENT | MCL_FUTURE) != 0)
-    return std::string("mlockall: ") + strerror(errno);
+  if (mlockall(MCL_CURRENT | MCL_FUTURE) != 0) return std::string("mlockall: ") + strerror(errno);
   return {};
 }
 

@@ -53,8 +53,8 @@ std::optional<AdmissiblePose> drawAdmissiblePose(const GroundTruth& truth,
   for (int draw = 0; draw < o.max_draws; ++draw) {
     // Gripper pointing straight down, random yaw about the vertical.
     const double yaw = uyaw(rng);
-    const Eigen::Isometry3d T = robot::gripperDownPose(
-        Eigen::Vector3d(ux(rng), uy(rng), s.table.top_z + o.height_m), yaw);
+    const Eigen::Isometry3d T =
+        robot::gripperDownPose(Eigen::Vector3d(ux(rng), uy(rng), s.table.top_z + o.height_m), yaw);
     robot::IkOptions ik;
     ik.seed = rng();
     const auto q = robot::solveIk(
@@ -75,8 +75,7 @@ RunResult runReach(const GroundTruth& truth, const robot::RobotModel& model,
   mo.buffer_m = o.buffer_m;
   mo.dt_s = 1.0 / o.rate_hz;
   robot::ReachController reach(model, map, mo);
-  reach.plan(start.q, goal.T_base_tcp, truth.scene().workspace_max.z() + 0.12, o.guidance,
-             o.seed);
+  reach.plan(start.q, goal.T_base_tcp, truth.scene().workspace_max.z() + 0.12, o.guidance, o.seed);
   SimulatedArm arm(model, start.q);
   r.guided = reach.guided();
   robot::JointCommand cmd{Eigen::VectorXd(model.dof()), Eigen::VectorXd(model.dof())};

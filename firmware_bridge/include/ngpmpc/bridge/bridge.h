@@ -38,7 +38,7 @@ struct BridgeOptions {
   double jump_periods = 3;        ///< see the header comment
   double jump_allowance_rad = 0.05;
   int fault_after_failures = 3;
-  double bandwidth_hz = 10;  ///< drive tracking bandwidth
+  double bandwidth_hz = 10;            ///< drive tracking bandwidth
   double nominal_inertia_kg_m2 = 1.0;  ///< reported torque = inertia * acceleration (no loads)
   /// Empty when valid, else the field and its limit.
   std::string validate() const;

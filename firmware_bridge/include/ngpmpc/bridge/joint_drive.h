@@ -48,7 +48,9 @@ class JointDrive {
   /// A limit clamped the motion in a cycle since the last call (then cleared).
   bool takeLimitActive();
   DriveMotion motion() const { return motion_; }
-  bool atRest() const { return motion_ == DriveMotion::kHolding || motion_ == DriveMotion::kBraked; }
+  bool atRest() const {
+    return motion_ == DriveMotion::kHolding || motion_ == DriveMotion::kBraked;
+  }
   const DriveLimits& limits() const { return limits_; }
 
  private:

@@ -5,8 +5,8 @@
 // low nibble of byte 1 holds an alive counter that runs 0..14 and wraps (15 is never sent).
 // Written here because no library of the project's list implements the profile.
 
-#include <cstdint>
 #include <cstddef>
+#include <cstdint>
 
 namespace ngpmpc::bus {
 

@@ -24,11 +24,11 @@ namespace ngpmpc::robot {
 
 struct BusReachOptions {
   double rate_hz = 50;
-  int steps = 500;          ///< control steps while moving (interruptions do not count)
-  double timeout_s = 60;    ///< the whole reach, waiting included
+  int steps = 500;               ///< control steps while moving (interruptions do not count)
+  double timeout_s = 60;         ///< the whole reach, waiting included
   double startup_timeout_s = 5;  ///< for the first states and the first enable
-  double stale_ms = 50;     ///< joint states older than this: stop commanding motion
-  double recover_ms = 100;  ///< fresh states this long before the drives are enabled again
+  double stale_ms = 50;          ///< joint states older than this: stop commanding motion
+  double recover_ms = 100;       ///< fresh states this long before the drives are enabled again
   bool auto_recover = true;
   bool guidance = true;
   double safe_z_m = 0.5;

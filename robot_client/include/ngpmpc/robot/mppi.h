@@ -25,8 +25,8 @@ struct MppiOptions {
   double noise_fraction = 0.12;  ///< noise sigma as a share of each joint's acceleration limit
   double noise_radius_m =
       0.1;  ///< within this of the goal the noise shrinks in proportion (down to 2 %)
-  double buffer_m = 0.01;    ///< clearance kept from obstacles by every sphere
-  double w_position = 25.0;  ///< per metre of TCP position error
+  double buffer_m = 0.01;      ///< clearance kept from obstacles by every sphere
+  double w_position = 25.0;    ///< per metre of TCP position error
   double w_orientation = 3.0;  ///< per unit of (1 - cos) of the TCP rotation error
   double w_collision = 300.0;  ///< per metre inside the buffer (1 cm costs as 12 cm of goal error)
   double w_penetration = 1e4;  ///< extra per step with a sphere inside an obstacle

@@ -18,8 +18,8 @@ class ReachController {
 
   /// Prepares a motion from `q_start` to `T_base_goal` (allocates: call before the loop).
   /// `safe_z_m`: travel height of the guide's legs; `guidance` false goes straight for the goal.
-  void plan(const Eigen::VectorXd& q_start, const Eigen::Isometry3d& T_base_goal,
-            double safe_z_m, bool guidance, uint64_t seed);
+  void plan(const Eigen::VectorXd& q_start, const Eigen::Isometry3d& T_base_goal, double safe_z_m,
+            bool guidance, uint64_t seed);
   /// One control period from the measured state. No allocation, no exception.
   ControlStatus step(const Eigen::VectorXd& q, const Eigen::VectorXd& qd, JointCommand* command);
   /// After an interruption (the arm stopped): the warm start no longer applies.
