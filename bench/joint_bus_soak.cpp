@@ -38,6 +38,16 @@
 
 using namespace ngpmpc;
 
+// Time the hypervisor gave this machine's CPUs to others (the steal column of /proc/stat).
+static double stealSeconds() {
+  std::ifstream in("/proc/stat");
+  std::string cpu;
+  double v[8] = {};
+  in >> cpu;
+  for (double& x : v) in >> x;
+  return v[7] / double(sysconf(_SC_CLK_TCK));
+}
+
 int main(int argc, char** argv) {
   double minutes = 10, rate_hz = 50;
   int rt_priority = 0;
@@ -69,8 +79,14 @@ int main(int argc, char** argv) {
   auto master_bus = bus::openMockBus(name);
   auto tap = bus::openMockBus(name);
   const robot::RobotModel model = robot::RobotModel::panda();
+  // SCHED_FIFO before any thread starts: the master's receive thread inherits it.
+  if (rt_priority > 0) {
+    const std::string e = robot::makeRealtime(rt_priority);
+    std::printf("# master threads: %s\n", e.empty() ? "SCHED_FIFO" : e.c_str());
+  }
   robot::JointBusMaster master(*master_bus, model.limits());
   master.start();
+  const double steal0 = stealSeconds();
 
   // The tap: alive-counter gaps per state stream, and round trips.
   std::mutex mutex;
@@ -112,10 +128,6 @@ int main(int argc, char** argv) {
   master.sendRequest(bus::DriveRequest::kEnable);
   while (!master.allIn(bus::DriveState::kEnabled))
     std::this_thread::sleep_for(std::chrono::milliseconds(5));
-  if (rt_priority > 0) {
-    const std::string e = robot::makeRealtime(rt_priority);
-    std::printf("# master loop: %s\n", e.empty() ? "SCHED_FIFO" : e.c_str());
-  }
   robot::PeriodicLoop loop(rate_hz);
   uint64_t reenabled = 0;
   int64_t last_enable = 0;
@@ -151,6 +163,7 @@ int main(int argc, char** argv) {
   std::ifstream(status) >> b;
   bus::MockBusControl::unlink(name);
 
+  const double steal = stealSeconds() - steal0;
   std::sort(round_trip_ms.begin(), round_trip_ms.end());
   auto pct = [&](double p) {
     return round_trip_ms.empty() ? NAN : round_trip_ms[size_t(p * (round_trip_ms.size() - 1))];
@@ -179,6 +192,7 @@ int main(int argc, char** argv) {
       "unhealthy cycles %llu, refused %llu\n",
       (unsigned long long)ls.deadline_misses, ls.worst_jitter_ns * 1e-6, ls.mean_jitter_ns * 1e-6,
       (unsigned long long)unhealthy, (unsigned long long)refused);
+  std::printf("CPU time stolen by the hypervisor during the run: %.2f s\n", steal);
   std::printf("command-to-state round trip: p50 %.3f ms, p99 %.3f ms, max %.3f ms (n=%zu)\n",
               pct(0.5), pct(0.99), pct(1.0), round_trip_ms.size());
   return 0;

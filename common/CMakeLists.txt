@@ -3,6 +3,7 @@ add_library(ngpmpc_common STATIC
   src/dense_grid.cpp
   src/embree_device.cpp
   src/mesh_index.cpp
+  src/number_list.cpp
   src/esdf_vdb.cpp
   src/progress.cpp
   src/transforms_json.cpp)

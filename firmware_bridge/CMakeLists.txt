@@ -15,7 +15,7 @@ target_link_libraries(ngpmpc_bridge PUBLIC ngpmpc_bus)
 ngpmpc_target_defaults(ngpmpc_bridge)
 
 add_executable(ngpmpc-bridge app/bridge_main.cpp)
-target_link_libraries(ngpmpc-bridge PRIVATE ngpmpc_bridge ngpmpc_robot spdlog::spdlog
+target_link_libraries(ngpmpc-bridge PRIVATE ngpmpc_bridge ngpmpc_robot ngpmpc_common spdlog::spdlog
                                             nlohmann_json::nlohmann_json)
 if(TARGET CLI11::CLI11)
   target_link_libraries(ngpmpc-bridge PRIVATE CLI11::CLI11)

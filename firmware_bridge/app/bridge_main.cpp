@@ -13,6 +13,7 @@
 
 #include "ngpmpc/bridge/bridge.h"
 #include "ngpmpc/bus/mock_bus.h"
+#include "ngpmpc/common/number_list.h"
 #include "ngpmpc/robot/periodic_loop.h"
 #include "ngpmpc/robot/robot_model.h"
 
@@ -20,25 +21,6 @@ namespace {
 
 std::atomic<bool> g_stop{false};
 void onSignal(int) { g_stop = true; }
-
-std::vector<double> parseList(const std::string& text, const char* option) {
-  std::vector<double> v;
-  std::stringstream ss(text);
-  std::string item;
-  while (std::getline(ss, item, ',')) {
-    size_t used = 0;
-    double x = 0;
-    try {
-      x = std::stod(item, &used);
-    } catch (const std::exception&) {
-      used = 0;
-    }
-    if (used != item.size() || item.empty())
-      throw std::invalid_argument(std::string(option) + ": '" + item + "' is not a number");
-    v.push_back(x);
-  }
-  return v;
-}
 
 // "drop=0.01,corrupt=0.01,duplicate=0,delay_ms=0"
 ngpmpc::bus::MockBusFaults parseFaults(const std::string& text) {
@@ -50,7 +32,7 @@ ngpmpc::bus::MockBusFaults parseFaults(const std::string& text) {
     const std::string key = item.substr(0, eq);
     if (eq == std::string::npos)
       throw std::invalid_argument("--fault: expected key=value, got '" + item + "'");
-    const double v = parseList(item.substr(eq + 1), "--fault").at(0);
+    const double v = ngpmpc::parseNumberList(item.substr(eq + 1), "--fault").at(0);
     if (key == "drop")
       f.drop_rate = v;
     else if (key == "corrupt")
@@ -106,7 +88,7 @@ int main(int argc, char** argv) {
       limits.push_back({lim.lower[j], lim.upper[j], lim.velocity[j], lim.acceleration[j]});
     std::vector<double> q0 = q0_text.empty()
                                  ? std::vector<double>{0, -0.785, 0, -2.356, 0, 1.571, 0.785}
-                                 : parseList(q0_text, "--q0");
+                                 : ngpmpc::parseNumberList(q0_text, "--q0");
     auto bus = ngpmpc::bus::openTransport(bus_spec);
     if (!faults.empty()) {
       if (bus_spec.rfind("mock:", 0) != 0)

@@ -12,6 +12,7 @@
 
 #include "ngpmpc/bus/can_transport.h"
 #include "ngpmpc/common/esdf_vdb.h"
+#include "ngpmpc/common/number_list.h"
 #include "ngpmpc/robot/bus_reach.h"
 #include "ngpmpc/robot/esdf_map.h"
 
@@ -19,25 +20,6 @@ namespace {
 
 std::atomic<bool> g_stop{false};
 void onSignal(int) { g_stop = true; }
-
-std::vector<double> parseNumbers(const std::string& text, const char* option) {
-  std::vector<double> v;
-  std::stringstream ss(text);
-  std::string item;
-  while (std::getline(ss, item, ',')) {
-    size_t used = 0;
-    double x = 0;
-    try {
-      x = std::stod(item, &used);
-    } catch (const std::exception&) {
-      used = 0;
-    }
-    if (item.empty() || used != item.size() || !std::isfinite(x))
-      throw std::invalid_argument(std::string(option) + ": '" + item + "' is not a number");
-    v.push_back(x);
-  }
-  return v;
-}
 
 nlohmann::json toJson(const ngpmpc::robot::BusReachResult& r) {
   nlohmann::json events = nlohmann::json::array();
@@ -109,7 +91,7 @@ int main(int argc, char** argv) {
   CLI11_PARSE(app, argc, argv);
   spdlog::set_pattern("%Y-%m-%dT%H:%M:%S.%e %l ngpmpc-robot %v");
   try {
-    const std::vector<double> g = parseNumbers(goal_text, "--goal");
+    const std::vector<double> g = ngpmpc::parseNumberList(goal_text, "--goal");
     if (g.size() != 3 && g.size() != 4)
       throw std::invalid_argument("--goal: expected x,y,z or x,y,z,yaw, got " +
                                   std::to_string(g.size()) + " numbers");

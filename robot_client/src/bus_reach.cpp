@@ -99,6 +99,11 @@ BusReachResult runBusReach(bus::CanTransport& bus, const RobotModel& model, cons
     result.events.push_back({t, what});
     if (on_event) on_event(result.events.back());
   };
+  // Real-time first, so that every thread started from here (the master's receive thread, the
+  // control thread) inherits SCHED_FIFO: the control thread shares the state lock with the
+  // receive thread and must never wait behind it while a lower-priority task runs.
+  std::string rt_error;
+  if (o.rt_priority > 0) rt_error = makeRealtime(o.rt_priority);
   JointBusMasterOptions mo;
   mo.stale_ms = o.stale_ms;
   JointBusMaster master(bus, model.limits(), mo,
@@ -141,6 +146,10 @@ BusReachResult runBusReach(bus::CanTransport& bus, const RobotModel& model, cons
     throw std::runtime_error("the drives on " + bus.name() + " did not enable within " +
                              std::to_string(o.startup_timeout_s) + " s");
   event(bus::monotonicNs(), "drives enabled: moving");
+  if (o.rt_priority > 0)
+    event(bus::monotonicNs(), rt_error.empty()
+                                  ? "control and receive threads under SCHED_FIFO"
+                                  : "not real-time (" + rt_error + "); running anyway");
 
   // The control loop, on its own thread.
   enum class Mode { kRunning, kStopped, kEnabling } mode = Mode::kRunning;
@@ -152,11 +161,6 @@ BusReachResult runBusReach(bus::CanTransport& bus, const RobotModel& model, cons
   std::atomic<bool> loop_done{false};
   PeriodicLoop loop(o.rate_hz);
   std::thread control([&] {
-    if (o.rt_priority > 0) {  // before the loop starts: the event may allocate here
-      const std::string e = makeRealtime(o.rt_priority);
-      event(bus::monotonicNs(), e.empty() ? "control thread under SCHED_FIFO"
-                                          : "not real-time (" + e + "); running anyway");
-    }
     loop.run([&](int64_t now) {
       if (now - last_heartbeat >= 100'000'000) {
         master.sendHeartbeat(

@@ -9,16 +9,9 @@
 #include <ctime>
 #include <stdexcept>
 
+#include "ngpmpc/bus/can_transport.h"
+
 namespace ngpmpc::robot {
-namespace {
-
-int64_t nowNs() {
-  timespec ts;
-  clock_gettime(CLOCK_MONOTONIC, &ts);
-  return int64_t(ts.tv_sec) * 1'000'000'000 + ts.tv_nsec;
-}
-
-}  // namespace
 
 PeriodicLoop::PeriodicLoop(double rate_hz) {
   if (!(rate_hz >= 1 && rate_hz <= 10000))
@@ -28,20 +21,20 @@ PeriodicLoop::PeriodicLoop(double rate_hz) {
 }
 
 void PeriodicLoop::run(const std::function<bool(int64_t)>& tick) {
-  int64_t scheduled = nowNs() + period_ns_;
+  int64_t scheduled = bus::monotonicNs() + period_ns_;
   double jitter_sum = 0;
   for (;;) {
     timespec ts{time_t(scheduled / 1'000'000'000), long(scheduled % 1'000'000'000)};
     while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, nullptr) == EINTR) {
     }
-    const int64_t woke = nowNs();
+    const int64_t woke = bus::monotonicNs();
     const int64_t jitter = woke - scheduled;
     stats_.worst_jitter_ns = std::max(stats_.worst_jitter_ns, jitter);
     jitter_sum += double(jitter);
     ++stats_.cycles;
     stats_.mean_jitter_ns = jitter_sum / double(stats_.cycles);
     const bool more = tick(scheduled);
-    const int64_t done = nowNs();
+    const int64_t done = bus::monotonicNs();
     stats_.worst_compute_ns = std::max(stats_.worst_compute_ns, done - woke);
     if (!more) return;
     scheduled += period_ns_;
