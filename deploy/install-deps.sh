@@ -17,6 +17,9 @@ packages=(
   libgrpc++-dev libprotobuf-dev protobuf-compiler protobuf-compiler-grpc
   libgtest-dev libgmock-dev libbenchmark-dev
   linux-libc-dev
+  # Kernel-interface tests (tests/kernel): Debian's kernel with its vcan and vivid modules,
+  # booted under QEMU with a busybox initramfs.
+  linux-image-amd64 qemu-system-x86 busybox-static kmod cpio iproute2 xz-utils zstd
 )
 
 missing=()

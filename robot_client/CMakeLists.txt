@@ -3,6 +3,7 @@ find_package(yaml-cpp REQUIRED)
 
 add_library(ngpmpc_robot STATIC
   src/bus_reach.cpp
+  src/camera/v4l2_camera.cpp
   src/joint_bus_master.cpp
   src/periodic_loop.cpp
   src/esdf_map.cpp
@@ -14,7 +15,8 @@ add_library(ngpmpc_robot STATIC
   src/sphere_fit.cpp)
 target_include_directories(ngpmpc_robot PUBLIC include PRIVATE ${urdfdom_INCLUDE_DIRS})
 target_link_libraries(ngpmpc_robot PUBLIC ngpmpc_common ngpmpc_bus Threads::Threads Eigen3::Eigen
-                                   PRIVATE ${urdfdom_LIBRARIES} yaml-cpp TBB::tbb)
+                                          opencv_core
+                                   PRIVATE ${urdfdom_LIBRARIES} yaml-cpp TBB::tbb opencv_imgproc opencv_imgcodecs)
 target_compile_definitions(ngpmpc_robot PRIVATE
   NGPMPC_ROBOTS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/robots")
 ngpmpc_target_defaults(ngpmpc_robot)
@@ -22,7 +24,8 @@ ngpmpc_target_defaults(ngpmpc_robot)
 if(NGPMPC_BUILD_TESTS)
   ngpmpc_add_test(NAME robot_test LABELS unit
     SOURCES test/robot_model_test.cpp test/esdf_map_test.cpp test/mppi_test.cpp
-    LIBS ngpmpc_robot TBB::tbb)
+            test/v4l2_camera_test.cpp
+    LIBS ngpmpc_robot TBB::tbb opencv_imgproc opencv_imgcodecs)
   target_compile_definitions(robot_test PRIVATE NGPMPC_ROBOTS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/robots")
 endif()
 

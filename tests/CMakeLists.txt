@@ -21,3 +21,19 @@ else()
 endif()
 # The cases share the machine's cores with their three processes: never beside other tests.
 set_tests_properties(${hil_test_TESTS} PROPERTIES RUN_SERIAL TRUE)
+
+# Kernel-interface tests: real SocketCAN (vcan) and V4L2 (vivid) inside a QEMU guest running
+# Debian's kernel (tests/kernel). The guest binary is not a host test; the host test boots it.
+# Not in the sanitizer build: under software emulation that would take far too long.
+if(NOT NGPMPC_SANITIZE)
+  add_executable(kernel_guest_test kernel_guest_test.cpp)
+  target_link_libraries(kernel_guest_test PRIVATE ngpmpc_robot ngpmpc_bus nlohmann_json::nlohmann_json
+                                                  GTest::gtest GTest::gtest_main)
+  ngpmpc_target_defaults(kernel_guest_test)
+  add_test(NAME KernelInterface.SocketCanAndV4l2InQemu
+           COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/kernel/run_kernel_tests.sh
+                   ${PROJECT_BINARY_DIR}/kernel-image ${PROJECT_SOURCE_DIR})
+  set_tests_properties(KernelInterface.SocketCanAndV4l2InQemu PROPERTIES
+    LABELS kernel TIMEOUT 1200 RUN_SERIAL TRUE)
+  add_dependencies(kernel_guest_test ngpmpc-bridge)
+endif()
