@@ -15,9 +15,9 @@ add_dependencies(hil_test ngpmpc ngpmpc-bridge ngpmpc-robot)
 # Under the sanitizers the controller runs several times slower: fewer rollouts keep its step
 # inside the 20 ms period, in the reference run and over the bus alike.
 if(NGPMPC_SANITIZE)
-  target_compile_definitions(hil_test PRIVATE NGPMPC_HIL_PARTICLES=100)
+  target_compile_definitions(hil_test PRIVATE NGPMPC_HIL_PARTICLES=100 NGPMPC_HIL_TIMING_CHECKS=0)
 else()
-  target_compile_definitions(hil_test PRIVATE NGPMPC_HIL_PARTICLES=500)
+  target_compile_definitions(hil_test PRIVATE NGPMPC_HIL_PARTICLES=500 NGPMPC_HIL_TIMING_CHECKS=1)
 endif()
 # The cases share the machine's cores with their three processes: never beside other tests.
 set_tests_properties(${hil_test_TESTS} PROPERTIES RUN_SERIAL TRUE)

@@ -188,6 +188,8 @@ BusReachResult runBusReach(bus::CanTransport& bus, const RobotModel& model, cons
           for (int j = 0; j < bus::kJoints; ++j)
             q[j] += qd[j] * std::clamp(double(t_now - st.received_ns[j]) * 1e-9, 0.0, 0.02);
           if (reach.step(q, qd, &cmd) != ControlStatus::kOk) ++result.hold_steps;
+          // The link may have been lost while the controller computed: look again first.
+          if (master.health(bus::monotonicNs()) != BusHealth::kOk) return true;
           if (!master.sendCommand(cmd.q, cmd.qd)) {
             ++result.refused_commands;
             ring.push(now, Code::kRefused);
