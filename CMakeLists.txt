@@ -54,9 +54,10 @@ if(NGPMPC_BUILD_TESTS)
   include(GoogleTest)
 endif()
 
-# ngpmpc_add_test(NAME name LABELS l1 [l2] SOURCES ... LIBS ...)
+# ngpmpc_add_test(NAME name LABELS l1 [l2] SOURCES ... LIBS ... [SERIAL])
+# SERIAL: each discovered case runs alone (cases that start processes and measure time).
 function(ngpmpc_add_test)
-  cmake_parse_arguments(T "" "NAME;TIMEOUT" "LABELS;SOURCES;LIBS" ${ARGN})
+  cmake_parse_arguments(T "SERIAL" "NAME;TIMEOUT" "LABELS;SOURCES;LIBS" ${ARGN})
   add_executable(${T_NAME} ${T_SOURCES})
   target_link_libraries(${T_NAME} PRIVATE ${T_LIBS} GTest::gtest GTest::gtest_main)
   ngpmpc_target_defaults(${T_NAME})
@@ -66,7 +67,12 @@ function(ngpmpc_add_test)
   if(NOT T_TIMEOUT)
     set(T_TIMEOUT 600)
   endif()
+  set(serial FALSE)
+  if(T_SERIAL)
+    set(serial TRUE)
+  endif()
   gtest_discover_tests(${T_NAME} PROPERTIES LABELS "${T_LABELS}" TIMEOUT ${T_TIMEOUT}
+                       RUN_SERIAL ${serial}
                        DISCOVERY_TIMEOUT 60)
 endfunction()
 

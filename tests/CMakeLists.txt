@@ -5,7 +5,7 @@ target_compile_definitions(cli_test PRIVATE NGPMPC_CLI="$<TARGET_FILE:ngpmpc>")
 add_dependencies(cli_test ngpmpc)
 
 # Hardware-in-loop on the mock bus: ngpmpc-robot and ngpmpc-bridge as separate processes.
-ngpmpc_add_test(NAME hil_test LABELS hil SOURCES hil_test.cpp
+ngpmpc_add_test(NAME hil_test LABELS hil SERIAL SOURCES hil_test.cpp
   LIBS ngpmpc_sim ngpmpc_bus nlohmann_json::nlohmann_json)
 target_compile_definitions(hil_test PRIVATE
   NGPMPC_CLI="$<TARGET_FILE:ngpmpc>"
@@ -19,8 +19,6 @@ if(NGPMPC_SANITIZE)
 else()
   target_compile_definitions(hil_test PRIVATE NGPMPC_HIL_PARTICLES=500 NGPMPC_HIL_TIMING_CHECKS=1)
 endif()
-# The cases share the machine's cores with their three processes: never beside other tests.
-set_tests_properties(${hil_test_TESTS} PROPERTIES RUN_SERIAL TRUE)
 
 # Kernel-interface tests: real SocketCAN (vcan) and V4L2 (vivid) inside a QEMU guest running
 # Debian's kernel (tests/kernel). The guest binary is not a host test; the host test boots it.
