@@ -12,6 +12,7 @@ add_library(ngpmpc_robot STATIC
   src/reach.cpp
   src/reach_controller.cpp
   src/robot_model.cpp
+  src/scan_planner.cpp
   src/sphere_fit.cpp)
 target_include_directories(ngpmpc_robot PUBLIC include PRIVATE ${urdfdom_INCLUDE_DIRS})
 target_link_libraries(ngpmpc_robot PUBLIC ngpmpc_common ngpmpc_bus Threads::Threads Eigen3::Eigen

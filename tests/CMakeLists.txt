@@ -35,3 +35,6 @@ if(NOT NGPMPC_SANITIZE)
     LABELS kernel TIMEOUT 1200 RUN_SERIAL TRUE)
   add_dependencies(kernel_guest_test ngpmpc-bridge)
 endif()
+
+# The scan planner on the bundled scenes (reachability, prior clearance, coverage).
+ngpmpc_add_test(NAME scan_plan_test LABELS unit SOURCES scan_plan_test.cpp LIBS ngpmpc_sim)

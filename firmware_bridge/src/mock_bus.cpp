@@ -8,6 +8,7 @@
 #include <sys/syscall.h>
 #include <unistd.h>
 
+#include <array>
 #include <atomic>
 #include <cerrno>
 #include <cmath>
@@ -22,7 +23,8 @@ namespace {
 constexpr uint64_t kMagic = 0x4e47504d4255534bull;  // "NGPMBUSK"
 constexpr uint32_t kVersion = 1;
 constexpr uint32_t kSlots = 4096;
-constexpr int64_t kHoleTimeoutNs = 5'000'000;  // a claimed slot unpublished this long: skip it
+constexpr int64_t kHoleTimeoutNs = 5'000'000;     // a claimed slot unpublished this long: skip it
+constexpr int64_t kHoleGiveUpNs = 2'000'000'000;  // ... and never published: lost
 
 struct Slot {
   std::atomic<uint64_t> seq;  // index + 1 once published; 0 while being written
@@ -162,6 +164,7 @@ class MockBusEndpoint final : public CanTransport {
       if (const ReceiveStatus s = busOffTransition(out, now); s == ReceiveStatus::kErrorFrame)
         return s;
       const uint32_t futex_value = h_.futex.load(std::memory_order_acquire);
+      if (const ReceiveStatus s = lateFrame(out, now); s == ReceiveStatus::kFrame) return s;
       Slot& slot = ring_->slots[cursor_ % kSlots];
       const uint64_t seq = slot.seq.load(std::memory_order_acquire);
       if (seq == cursor_ + 1) {
@@ -197,6 +200,12 @@ class MockBusEndpoint final : public CanTransport {
       if (h_.write_seq.load(std::memory_order_acquire) > cursor_) {
         if (hole_since == 0) hole_since = now;
         if (now - hole_since > kHoleTimeoutNs) {
+          // Go on past it, but keep watching: a sender that was only held up (descheduled
+          // between claiming and publishing) publishes it later, and it is delivered then.
+          if (holes_used_ < holes_.size())
+            holes_[holes_used_++] = {cursor_, now};
+          else
+            ++counters_.overruns;
           ++cursor_;
           hole_since = 0;
           continue;
@@ -246,6 +255,39 @@ class MockBusEndpoint final : public CanTransport {
     }
   }
 
+  // A frame of a slot skipped as a hole that has been published since. Holes older than
+  // kHoleGiveUpNs (their sender died) or overwritten by the ring are counted as lost.
+  ReceiveStatus lateFrame(ReceivedFrame* out, int64_t now) {
+    for (size_t i = 0; i < holes_used_;) {
+      const Hole h = holes_[i];
+      Slot& slot = ring_->slots[h.index % kSlots];
+      const uint64_t seq = slot.seq.load(std::memory_order_acquire);
+      bool drop = seq > h.index + 1 || now - h.since > kHoleGiveUpNs, deliver = false;
+      ReceivedFrame copy;
+      uint32_t sender = 0;
+      if (seq == h.index + 1) {
+        copy.frame = slot.frame;
+        copy.timestamp_ns = slot.timestamp_ns;
+        sender = slot.sender;
+        std::atomic_thread_fence(std::memory_order_acquire);
+        deliver = slot.seq.load(std::memory_order_relaxed) == seq;
+        drop = !deliver;
+      }
+      if (!deliver && !drop) {
+        ++i;
+        continue;
+      }
+      holes_[i] = holes_[--holes_used_];
+      if (drop) ++counters_.overruns;
+      if (deliver && sender != id_) {
+        *out = copy;
+        ++counters_.received;
+        return ReceiveStatus::kFrame;
+      }
+    }
+    return ReceiveStatus::kTimeout;
+  }
+
   // Error frames for the start and end of a bus-off period, once each per endpoint.
   ReceiveStatus busOffTransition(ReceivedFrame* out, int64_t now) {
     const bool off = now < h_.bus_off_until_ns.load(std::memory_order_relaxed);
@@ -280,6 +322,12 @@ class MockBusEndpoint final : public CanTransport {
   uint64_t rng_ = 1;
   bool reported_bus_off_ = false;
   TransportCounters counters_;
+  struct Hole {
+    uint64_t index;
+    int64_t since;
+  };
+  std::array<Hole, 32> holes_{};
+  size_t holes_used_ = 0;
 };
 
 }  // namespace

@@ -7,8 +7,11 @@
 // How: a ring of 4096 slots in a POSIX shared-memory file (/dev/shm/ngpmpc-mockbus-NAME).
 // Senders claim a slot with an atomic counter and publish it with a per-slot sequence number
 // (a seqlock); readers follow with their own cursor and sleep on a futex in the ring's header.
-// A sender killed between claiming and publishing leaves a hole that readers skip after 5 ms; a
-// reader that falls a whole ring behind loses the oldest frames and counts an overrun. Written
+// A sender held up between claiming and publishing (descheduled) leaves a hole: after 5 ms
+// readers go on past it and deliver its frame when it is published (per-sender order holds: the
+// held sender publishes nothing else meanwhile); a sender killed there loses that one frame,
+// counted as an overrun after 2 s. A reader that falls a whole ring behind loses the oldest
+// frames and counts an overrun. Written
 // here because no packaged library offers a multi-process CAN bus without a kernel module.
 //
 // Fault injection (set by any process, for the whole bus, through MockBusFaults): drop,
