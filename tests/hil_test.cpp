@@ -20,6 +20,7 @@
 #include "ngpmpc/robot/esdf_map.h"
 #include "ngpmpc/sim/control_eval.h"
 #include "ngpmpc/sim/scene.h"
+#include "number_text.h"
 
 namespace ngpmpc {
 namespace {
@@ -116,16 +117,6 @@ bool allAtRestHolding(const std::array<bus::JointStateMsg, 7>& s) {
   return true;
 }
 
-std::string joinNumbers(const Eigen::VectorXd& v) {
-  std::string s;
-  for (int i = 0; i < v.size(); ++i) {
-    char b[32];
-    std::snprintf(b, sizeof(b), "%s%.9f", i ? "," : "", v[i]);
-    s += b;
-  }
-  return s;
-}
-
 nlohmann::json readJson(const fs::path& p) {
   std::ifstream in(p);
   return nlohmann::json::parse(in);
@@ -183,7 +174,7 @@ class Hil : public ::testing::Test {
   void startBridge() {
     bridge_ = std::make_unique<ChildProcess>(
         std::vector<std::string>{NGPMPC_BRIDGE, "--bus", "mock:" + bus_, "--q0",
-                                 joinNumbers(start_->q), "--status-json",
+                                 test::joinNumbers(start_->q), "--status-json",
                                  (kOut / (bus_ + "-bridge.json")).string()},
         (kOut / (bus_ + "-bridge.log")).string());
     ASSERT_GE(listener_->waitFor([](const auto&) { return true; }, 5.0), 0) << bridge_->log();

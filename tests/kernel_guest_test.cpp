@@ -20,6 +20,7 @@
 #include "ngpmpc/robot/camera/v4l2_camera.h"
 #include "ngpmpc/robot/joint_bus_master.h"
 #include "ngpmpc/robot/robot_model.h"
+#include "number_text.h"
 
 namespace ngpmpc {
 namespace {
@@ -73,16 +74,6 @@ std::string bridgePath() {
   return p ? p : "ngpmpc-bridge";
 }
 
-std::string joinNumbers(const Eigen::VectorXd& v) {
-  std::string s;
-  for (int i = 0; i < v.size(); ++i) {
-    char b[32];
-    std::snprintf(b, sizeof(b), "%s%.9f", i ? "," : "", v[i]);
-    s += b;
-  }
-  return s;
-}
-
 // The bridge on vcan0 as a separate process, and a master in this process.
 struct BusFixture : ::testing::Test {
   std::unique_ptr<test::ChildProcess> bridge;
@@ -90,7 +81,7 @@ struct BusFixture : ::testing::Test {
   std::unique_ptr<robot::JointBusMaster> master;
   void SetUp() override {
     bridge = std::make_unique<test::ChildProcess>(
-        std::vector<std::string>{bridgePath(), "--bus", kBus, "--q0", joinNumbers(kReady),
+        std::vector<std::string>{bridgePath(), "--bus", kBus, "--q0", test::joinNumbers(kReady),
                                  "--status-json", "/tmp/bridge.json"},
         "/tmp/bridge.log");
     transport = bus::openTransport(kBus);
