@@ -205,7 +205,7 @@ void Bridge::cycle(int64_t now) {
           j, DriveState::kDisabled,
           "watchdog: no valid command for " + std::to_string(int(options_.watchdog_ms)) + " ms");
     }
-    for (double left = elapsed_s; left > 1e-9; left -= cycle_s)
+    for (double left = elapsed_s; left > 1e-6; left -= cycle_s)
       jt.drive.step(std::min(left, cycle_s));
     jt.limit_seen = jt.limit_seen || jt.drive.takeLimitActive();
   }
@@ -221,8 +221,9 @@ void Bridge::cycle(int64_t now) {
     d.sequence_errors = uint32_t(std::min<uint64_t>(counters_.sequence_errors, 65535));
     d.rejected_commands = uint32_t(std::min<uint64_t>(counters_.rejected_commands, 65535));
     can_frame f;
-    if (bus::encode(d, diagnostics_counter_++ % bus::kCounterModulo, &f) && !bus_.send(f))
-      ++counters_.send_failures;
+    const bool encoded = bus::encode(d, diagnostics_counter_, &f);
+    diagnostics_counter_ = uint8_t((diagnostics_counter_ + 1) % bus::kCounterModulo);
+    if (encoded && !bus_.send(f)) ++counters_.send_failures;
     next_heartbeat_ns_ = now + int64_t(1e9 / options_.heartbeat_rate_hz);
   }
 }
@@ -257,9 +258,9 @@ void Bridge::publishHeartbeat(bus::NodeState state) {
   h.state = state;
   h.uptime_ms = uint32_t(std::max<int64_t>(0, last_cycle_ns_ - start_ns_) / 1'000'000);
   can_frame f;
-  if (bus::encode(h, /*from_bridge=*/true, heartbeat_counter_++ % bus::kCounterModulo, &f) &&
-      !bus_.send(f))
-    ++counters_.send_failures;
+  const bool encoded = bus::encode(h, /*from_bridge=*/true, heartbeat_counter_, &f);
+  heartbeat_counter_ = uint8_t((heartbeat_counter_ + 1) % bus::kCounterModulo);
+  if (encoded && !bus_.send(f)) ++counters_.send_failures;
 }
 
 void Bridge::run(const std::atomic<bool>& stop) {

@@ -12,7 +12,7 @@ namespace {
 double brakingEnvelope(double room, double a, double dt) {
   if (room <= 0) return 0;
   const double quantum = a * dt;
-  const int n = int(std::sqrt(2 * room / a) / dt);
+  const int n = int(std::min(std::sqrt(2 * room / a) / dt, 1e8));
   for (int m = std::max(0, n - 2); m <= n + 2; ++m) {
     // With floor(v / quantum) = m the braking distance is dt ((m+1) v - a dt^2 m (m+1) / 2).
     const double v = (room + a * dt * dt * m * (m + 1) / 2) / (dt * (m + 1));

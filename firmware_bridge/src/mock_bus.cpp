@@ -158,7 +158,12 @@ class MockBusEndpoint final : public CanTransport {
   }
 
   ReceiveStatus receive(ReceivedFrame* out, int64_t deadline_ns) override {
-    int64_t hole_since = 0;
+    // The hole timer lives across calls (a reader with short deadlines must still skip it).
+    int64_t& hole_since = hole_since_;
+    if (hole_cursor_ != cursor_) {
+      hole_cursor_ = cursor_;
+      hole_since = 0;
+    }
     for (;;) {
       const int64_t now = monotonicNs();
       if (const ReceiveStatus s = busOffTransition(out, now); s == ReceiveStatus::kErrorFrame)
@@ -198,7 +203,10 @@ class MockBusEndpoint final : public CanTransport {
       }
       // Not published yet. A claimed slot whose sender died stays a hole: skip it after a while.
       if (h_.write_seq.load(std::memory_order_acquire) > cursor_) {
-        if (hole_since == 0) hole_since = now;
+        if (hole_since == 0 || hole_cursor_ != cursor_) {
+          hole_since = now;
+          hole_cursor_ = cursor_;
+        }
         if (now - hole_since > kHoleTimeoutNs) {
           // Go on past it, but keep watching: a sender that was only held up (descheduled
           // between claiming and publishing) publishes it later, and it is delivered then.
@@ -328,6 +336,8 @@ class MockBusEndpoint final : public CanTransport {
   };
   std::array<Hole, 32> holes_{};
   size_t holes_used_ = 0;
+  uint64_t hole_cursor_ = 0;  // the slot hole_since_ times
+  int64_t hole_since_ = 0;
 };
 
 }  // namespace
@@ -356,7 +366,13 @@ void validateMockBusName(const std::string& name) {
 }
 
 std::unique_ptr<CanTransport> openMockBus(const std::string& name) {
-  return std::make_unique<MockBusEndpoint>(name, mapRing(name));
+  Ring* ring = mapRing(name);
+  try {
+    return std::make_unique<MockBusEndpoint>(name, ring);
+  } catch (...) {
+    ::munmap(ring, sizeof(Ring));
+    throw;
+  }
 }
 
 struct MockBusControl::Mapping {
@@ -380,15 +396,27 @@ void MockBusControl::setFaults(const MockBusFaults& f) {
   wakeAll(h);
 }
 
+namespace {
+int64_t durationNs(double ms, const char* what) {
+  if (!std::isfinite(ms) || ms < 0 || ms > 3.6e6)
+    throw std::invalid_argument(std::string("mock bus ") + what +
+                                ": duration must be within [0, 3600000] ms, got " +
+                                std::to_string(ms));
+  return int64_t(ms * 1e6);
+}
+}  // namespace
+
 void MockBusControl::busOff(double duration_ms) {
+  const int64_t d = durationNs(duration_ms, "bus-off");
   Header& h = map_->ring->header;
-  h.bus_off_until_ns = monotonicNs() + int64_t(duration_ms * 1e6);
+  h.bus_off_until_ns = monotonicNs() + d;
   wakeAll(h);
 }
 
 void MockBusControl::partition(double duration_ms) {
+  const int64_t d = durationNs(duration_ms, "partition");
   Header& h = map_->ring->header;
-  h.partition_until_ns = monotonicNs() + int64_t(duration_ms * 1e6);
+  h.partition_until_ns = monotonicNs() + d;
   wakeAll(h);
 }
 

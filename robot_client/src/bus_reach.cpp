@@ -15,7 +15,16 @@ using bus::DriveRequest;
 using bus::DriveState;
 
 // Events from the control thread: codes into a preallocated single-producer ring.
-enum class Code { kStale, kDriveFault, kEmergencyStop, kRecovering, kResumed, kRefused, kBusy };
+enum class Code {
+  kStale,
+  kDriveFault,
+  kDisabled,
+  kEmergencyStop,
+  kRecovering,
+  kResumed,
+  kRefused,
+  kBusy
+};
 struct RawEvent {
   int64_t t_ns;
   Code code;
@@ -48,6 +57,9 @@ const char* describe(Code c) {
       return "joint states stale: stopped commanding motion, drives disabled";
     case Code::kDriveFault:
       return "a drive reports a fault: stopped commanding motion";
+    case Code::kDisabled:
+      return "a drive disabled itself (its watchdog, or the bridge stopping): stopped commanding "
+             "motion";
     case Code::kEmergencyStop:
       return "emergency stop: holding; it is never cleared automatically";
     case Code::kRecovering:
@@ -173,12 +185,17 @@ BusReachResult runBusReach(bus::CanTransport& bus, const RobotModel& model, cons
       master.latest(&st);
       switch (mode) {
         case Mode::kRunning: {
-          if (h != BusHealth::kOk) {
+          // Also when a drive left the enabled state by itself (its watchdog, the bridge
+          // stopping): commands would be ignored, so go through the recovery path.
+          const bool all_enabled = master.allIn(DriveState::kEnabled);
+          if (h != BusHealth::kOk || !all_enabled) {
             master.sendRequest(DriveRequest::kDisable);
             mode = Mode::kStopped;
             fresh_since = 0;
             ++result.interruptions;
-            ring.push(now, h == BusHealth::kDriveFault ? Code::kDriveFault : Code::kStale);
+            ring.push(now, h == BusHealth::kDriveFault ? Code::kDriveFault
+                           : h == BusHealth::kOk       ? Code::kDisabled
+                                                       : Code::kStale);
             return true;
           }
           // Each state is up to one state period old: carry it forward to now.

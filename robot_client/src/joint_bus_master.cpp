@@ -1,5 +1,6 @@
 #include "ngpmpc/robot/joint_bus_master.h"
 
+#include <chrono>
 #include <cmath>
 #include <stdexcept>
 
@@ -68,7 +69,17 @@ void JointBusMaster::receiveLoop() {
     bus::ReceivedFrame rx;
     const bus::ReceiveStatus s = bus_.receive(&rx, deadline);
     const int64_t now = bus::monotonicNs();
-    std::string event;
+    if (s == bus::ReceiveStatus::kFailed) {  // the interface is down: do not spin
+      if (!failed_reported_ && log_) log_("bus " + bus_.name() + ": receive failed");
+      failed_reported_ = true;
+      std::this_thread::sleep_for(std::chrono::milliseconds(1));
+      continue;
+    }
+    failed_reported_ = false;
+    // What happened, decided under the lock; the words are made after it (they allocate).
+    enum class Event { kNone, kBusState, kStale, kFresh } event = Event::kNone;
+    int event_joint = 0;
+    int64_t event_age_ms = 0;
     {
       std::lock_guard<std::mutex> lock(mutex_);
       if (s == bus::ReceiveStatus::kFrame) {
@@ -93,7 +104,7 @@ void JointBusMaster::receiveLoop() {
           }
         }
       } else if (s == bus::ReceiveStatus::kErrorFrame) {
-        event = std::string("bus ") + bus_.name() + " is " + bus::toString(bus_.state());
+        event = Event::kBusState;
       }
       // Staleness, decided here so that it is seen within the receive wake-up, not a control
       // period later.
@@ -111,15 +122,23 @@ void JointBusMaster::receiveLoop() {
       if (stale && !stale_) {
         ++counters_.stale_events;
         counters_.last_stale_detected_ns = now;
-        event = "joint states stale: joint " + std::to_string(oldest_joint + 1) + " last seen " +
-                std::to_string((now - oldest) / 1'000'000) + " ms ago (limit " +
-                std::to_string(int(options_.stale_ms)) + " ms)";
+        event = Event::kStale;
+        event_joint = oldest_joint;
+        event_age_ms = (now - oldest) / 1'000'000;
       } else if (!stale && stale_) {
-        event = "joint states fresh again";
+        event = Event::kFresh;
       }
       stale_ = stale;
     }
-    if (!event.empty() && log_) log_(event);
+    if (!log_ || event == Event::kNone) continue;
+    if (event == Event::kBusState)
+      log_("bus " + bus_.name() + " is " + bus::toString(bus_.state()));
+    else if (event == Event::kStale)
+      log_("joint states stale: joint " + std::to_string(event_joint + 1) + " last seen " +
+           std::to_string(event_age_ms) + " ms ago (limit " +
+           std::to_string(int(options_.stale_ms)) + " ms)");
+    else
+      log_("joint states fresh again");
   }
 }
 

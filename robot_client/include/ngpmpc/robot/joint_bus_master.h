@@ -92,6 +92,7 @@ class JointBusMaster {
   JointBusMasterCounters counters_;
   std::array<bus::E2eChecker, bus::kJoints> checkers_{};
   bool stale_ = false;
+  bool failed_reported_ = false;  // receive thread only
   std::atomic<bool> running_{false};
   std::thread thread_;
   std::array<uint8_t, bus::kJoints> command_counter_{};
