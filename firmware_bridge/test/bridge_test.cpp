@@ -98,6 +98,21 @@ TEST_F(Fixture, PublishesStatesAtTheStateRateAndHeartbeats) {
   EXPECT_TRUE(lastState(3).holding);
 }
 
+TEST_F(Fixture, HeartbeatAndDiagnosticsCountersStepByOneThroughTheirWrap) {
+  advance(30000);  // 300 of each: past the 8-bit wrap of a naive counter
+  for (uint32_t id : {bus::kBridgeHeartbeatId, bus::kBridgeDiagnosticsId}) {
+    bus::E2eChecker check;
+    int frames = 0;
+    for (const can_frame& f : capture.sent)
+      if (f.can_id == id) {
+        ++frames;
+        const bus::E2eStatus st = check.check(id, f.data);
+        ASSERT_TRUE(st == bus::E2eStatus::kOk) << "frame " << frames << ": " << bus::toString(st);
+      }
+    EXPECT_GE(frames, 299);
+  }
+}
+
 TEST_F(Fixture, EnabledDrivesTrackCommands) {
   enable();
   for (int k = 0; k < 100; ++k) {  // a ramp to 0.3 rad, then holding there

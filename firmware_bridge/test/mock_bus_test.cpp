@@ -5,6 +5,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <cmath>
 #include <cstring>
 #include <thread>
 
@@ -192,6 +193,8 @@ TEST(MockBus, PartitionLosesEveryFrameForItsDuration) {
   ASSERT_EQ(rx->receive(&r, in(100)), ReceiveStatus::kFrame);
   EXPECT_EQ(valueOf(r.frame), 2u);
   EXPECT_EQ(control.stats().partitioned, 1u);
+  EXPECT_THROW(control.partition(NAN), std::invalid_argument);
+  EXPECT_THROW(control.busOff(-1), std::invalid_argument);
 }
 
 TEST(MockBus, BadNamesAndSpecsAreRefused) {
