@@ -17,27 +17,43 @@ packages=(
   libgrpc++-dev libprotobuf-dev protobuf-compiler protobuf-compiler-grpc
   libgtest-dev libgmock-dev libbenchmark-dev
   linux-libc-dev
-  # Kernel-interface tests (tests/kernel): Debian's kernel with its vcan and vivid modules,
-  # booted under QEMU with a busybox initramfs.
+)
+# Kernel-interface tests (tests/kernel): Debian's kernel with its vcan and vivid modules, booted
+# under QEMU with a busybox initramfs. Installed after the rest; where a machine cannot take a
+# kernel package, the build goes on and the kernel test reports itself skipped with the reason.
+kernel_test_packages=(
   linux-image-amd64 qemu-system-x86 busybox-static kmod cpio iproute2 xz-utils zstd
 )
 
-missing=()
-for p in "${packages[@]}"; do
-  if ! dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed'; then
-    missing+=("$p")
-  fi
-done
+missing_of() {
+  local p
+  for p in "$@"; do
+    if ! dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed'; then
+      echo "$p"
+    fi
+  done
+}
+mapfile -t missing < <(missing_of "${packages[@]}")
+mapfile -t missing_kernel < <(missing_of "${kernel_test_packages[@]}")
 
-if [ ${#missing[@]} -eq 0 ]; then
-  echo "install-deps: all ${#packages[@]} packages present"
+if [ ${#missing[@]} -eq 0 ] && [ ${#missing_kernel[@]} -eq 0 ]; then
+  echo "install-deps: all $(( ${#packages[@]} + ${#kernel_test_packages[@]} )) packages present"
   exit 0
 fi
 
-echo "install-deps: installing ${missing[*]}"
 SUDO=""
 if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
 export DEBIAN_FRONTEND=noninteractive
 $SUDO apt-get update -q
-$SUDO apt-get install -y -q --no-install-recommends "${missing[@]}"
+if [ ${#missing[@]} -gt 0 ]; then
+  echo "install-deps: installing ${missing[*]}"
+  $SUDO apt-get install -y -q --no-install-recommends "${missing[@]}"
+fi
+if [ ${#missing_kernel[@]} -gt 0 ]; then
+  echo "install-deps: installing for the kernel-interface tests: ${missing_kernel[*]}"
+  if ! $SUDO apt-get install -y -q --no-install-recommends "${missing_kernel[@]}"; then
+    echo "install-deps: WARNING: the kernel-interface test packages did not install;" \
+         "ctest -L kernel will report itself skipped" >&2
+  fi
+fi
 echo "install-deps: done"

@@ -32,7 +32,7 @@ if(NOT NGPMPC_SANITIZE)
            COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/kernel/run_kernel_tests.sh
                    ${PROJECT_BINARY_DIR}/kernel-image ${PROJECT_SOURCE_DIR})
   set_tests_properties(KernelInterface.SocketCanAndV4l2InQemu PROPERTIES
-    LABELS kernel TIMEOUT 1200 RUN_SERIAL TRUE)
+    LABELS kernel TIMEOUT 1200 RUN_SERIAL TRUE SKIP_RETURN_CODE 77)
   add_dependencies(kernel_guest_test ngpmpc-bridge)
 endif()
 

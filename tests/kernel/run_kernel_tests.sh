@@ -13,19 +13,21 @@ work=$1 source=$2
 here=$(cd "$(dirname "$0")" && pwd)
 timeout_s=${NGPMPC_KERNEL_TIMEOUT_S:-900}
 
+# What the guest needs from the host: without it the test is skipped (exit 77), with the reason.
+skip() {
+  echo "kernel tests: SKIPPED: $1: run deploy/install-deps.sh" >&2
+  exit 77
+}
 qemu=$(command -v qemu-system-x86_64 || true)
-if [ -z "$qemu" ]; then
-  echo "kernel tests: qemu-system-x86_64 is missing: run deploy/install-deps.sh (package qemu-system-x86)" >&2
-  exit 1
-fi
+[ -n "$qemu" ] || skip "qemu-system-x86_64 is missing (package qemu-system-x86)"
 kernel=$(ls /boot/vmlinuz-* 2>/dev/null | sort -V | tail -1 || true)
-if [ -z "$kernel" ]; then
-  echo "kernel tests: no /boot/vmlinuz-*: run deploy/install-deps.sh (package linux-image-amd64)" >&2
-  exit 1
-fi
+[ -n "$kernel" ] || skip "no /boot/vmlinuz-* (package linux-image-amd64)"
 kver=${kernel#/boot/vmlinuz-}
-[ -d "/lib/modules/$kver" ] || { echo "kernel tests: /lib/modules/$kver is missing" >&2; exit 1; }
-[ -x /bin/busybox ] || { echo "kernel tests: /bin/busybox is missing (package busybox-static)" >&2; exit 1; }
+[ -d "/lib/modules/$kver" ] || skip "/lib/modules/$kver is missing (package linux-image-amd64)"
+[ -x /bin/busybox ] || skip "/bin/busybox is missing (package busybox-static)"
+for tool in modprobe cpio gzip /usr/sbin/ip; do
+  command -v "$tool" > /dev/null || skip "$tool is missing (packages kmod, cpio, iproute2)"
+done
 
 mkdir -p "$work"
 echo "kernel tests: building the guest binaries (generic x86-64) in $work/build"
