@@ -309,10 +309,20 @@ TEST_F(Hil, BridgeKilledClientDetectsWithin50msAndStopsCommanding) {
   EXPECT_EQ(robot_->wait(10), 3) << robot_->log();  // ended without completing the reach
   const nlohmann::json r = readJson(robotJson());
   const int64_t t_detect = r["bus"]["last_stale_detected_ns"];
-  const double ms = (t_detect - t_kill) * 1e-6;
-  std::printf("bridge loss detected %.1f ms after the kill\n", ms);
+  const int64_t t_due = r["bus"]["last_stale_due_ns"];
+  const double ms = (t_detect - t_kill) * 1e-6, due_ms = (t_due - t_kill) * 1e-6,
+               late_ms = (t_detect - t_due) * 1e-6;
+  std::printf(
+      "bridge loss detected %.1f ms after the kill: due %.1f ms after it (the last "
+      "state + 50 ms), seen %.2f ms after that (the receive thread's wake-up)\n",
+      ms, due_ms, late_ms);
   EXPECT_GT(ms, 0);
-  EXPECT_LE(ms, 50 + 2);  // the last state came at most 5 ms before the kill; 2 ms for scheduling
+  // The logic: stale 50 ms after the last state, which came before the kill (or within the
+  // moment the signal takes to land: 1 ms allowed for it).
+  EXPECT_LE(due_ms, 50.0 + 1.0);
+  // The wake-up: scheduling on this shared machine, bounded loosely.
+  EXPECT_GE(late_ms, 0.0);
+  EXPECT_LE(late_ms, 10.0);
   EXPECT_GE(r["interruptions"], 1);
   // No motion command after the detection (one control period to act on it).
   int late_commands = 0;

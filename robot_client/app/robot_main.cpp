@@ -50,7 +50,8 @@ nlohmann::json toJson(const ngpmpc::robot::BusReachResult& r) {
             {"commands_refused", r.bus.commands_refused},
             {"send_failures", r.bus.send_failures},
             {"stale_events", r.bus.stale_events},
-            {"last_stale_detected_ns", r.bus.last_stale_detected_ns}}},
+            {"last_stale_detected_ns", r.bus.last_stale_detected_ns},
+            {"last_stale_due_ns", r.bus.last_stale_due_ns}}},
           {"events", events}};
 }
 

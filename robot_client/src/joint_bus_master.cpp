@@ -122,6 +122,7 @@ void JointBusMaster::receiveLoop() {
       if (stale && !stale_) {
         ++counters_.stale_events;
         counters_.last_stale_detected_ns = now;
+        counters_.last_stale_due_ns = oldest + stale_ns;
         event = Event::kStale;
         event_joint = oldest_joint;
         event_age_ms = (now - oldest) / 1'000'000;

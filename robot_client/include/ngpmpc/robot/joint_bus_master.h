@@ -49,6 +49,9 @@ struct JointBusMasterCounters {
   uint64_t commands_sent = 0, commands_refused = 0, send_failures = 0;
   uint64_t stale_events = 0;
   int64_t last_stale_detected_ns = 0;  ///< CLOCK_MONOTONIC when the states last went stale
+  /// When they were due to be declared stale (oldest state + stale_ms): the detection's
+  /// lateness is last_stale_detected_ns minus this, the receive thread's wake-up latency.
+  int64_t last_stale_due_ns = 0;
 };
 
 class JointBusMaster {
