@@ -11,7 +11,7 @@ ngpmpc_target_defaults(ngpmpc_bus)
 
 add_library(ngpmpc_bridge STATIC src/bridge.cpp src/joint_drive.cpp)
 target_include_directories(ngpmpc_bridge PUBLIC include)
-target_link_libraries(ngpmpc_bridge PUBLIC ngpmpc_bus)
+target_link_libraries(ngpmpc_bridge PUBLIC ngpmpc_bus Eigen3::Eigen)
 ngpmpc_target_defaults(ngpmpc_bridge)
 
 add_executable(ngpmpc-bridge app/bridge_main.cpp)

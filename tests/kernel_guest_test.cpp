@@ -28,18 +28,8 @@ namespace {
 using bus::DriveState;
 
 const char* kBus = "socketcan:vcan0";
-// Panda-like limits, so that the bridge's default model and these checks agree.
-robot::JointLimits limits() {
-  robot::JointLimits l;
-  l.lower = (Eigen::VectorXd(7) << -2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973)
-                .finished();
-  l.upper =
-      (Eigen::VectorXd(7) << 2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973).finished();
-  l.velocity = (Eigen::VectorXd(7) << 2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61).finished();
-  l.acceleration = (Eigen::VectorXd(7) << 15, 7.5, 10, 12.5, 15, 20, 20).finished();
-  l.jerk = Eigen::VectorXd::Constant(7, 5000);
-  return l;
-}
+// The bundled Panda's limits: the bridge's default model (its files are in the guest image).
+robot::JointLimits limits() { return robot::RobotModel::panda().limits(); }
 const Eigen::VectorXd kReady =
     (Eigen::VectorXd(7) << 0, -0.785, 0, -2.356, 0, 1.571, 0.785).finished();
 

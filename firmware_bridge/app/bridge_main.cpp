@@ -82,10 +82,9 @@ int main(int argc, char** argv) {
     const ngpmpc::robot::RobotModel model = urdf.empty()
                                                 ? ngpmpc::robot::RobotModel::panda()
                                                 : ngpmpc::robot::RobotModel::load(urdf, config);
-    std::vector<ngpmpc::bridge::DriveLimits> limits;
     const auto& lim = model.limits();
-    for (int j = 0; j < model.dof(); ++j)
-      limits.push_back({lim.lower[j], lim.upper[j], lim.velocity[j], lim.acceleration[j]});
+    const std::vector<ngpmpc::bridge::DriveLimits> limits =
+        ngpmpc::bridge::driveLimits(lim.lower, lim.upper, lim.velocity, lim.acceleration);
     std::vector<double> q0 = q0_text.empty()
                                  ? std::vector<double>{0, -0.785, 0, -2.356, 0, 1.571, 0.785}
                                  : ngpmpc::parseNumberList(q0_text, "--q0");

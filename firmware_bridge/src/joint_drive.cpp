@@ -23,6 +23,15 @@ double brakingEnvelope(double room, double a, double dt) {
 
 }  // namespace
 
+std::vector<DriveLimits> driveLimits(const Eigen::VectorXd& lower, const Eigen::VectorXd& upper,
+                                     const Eigen::VectorXd& velocity,
+                                     const Eigen::VectorXd& acceleration) {
+  std::vector<DriveLimits> out;
+  for (int j = 0; j < lower.size(); ++j)
+    out.push_back({lower[j], upper[j], velocity[j], acceleration[j]});
+  return out;
+}
+
 JointDrive::JointDrive(const DriveLimits& limits, double q0, double bandwidth_hz)
     : limits_(limits) {
   const double w = 2 * M_PI * bandwidth_hz;

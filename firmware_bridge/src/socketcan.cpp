@@ -17,12 +17,6 @@
 namespace ngpmpc::bus {
 namespace {
 
-int64_t realtimeNs() {
-  timespec ts;
-  clock_gettime(CLOCK_REALTIME, &ts);
-  return int64_t(ts.tv_sec) * 1'000'000'000 + ts.tv_nsec;
-}
-
 class SocketCanTransport final : public CanTransport {
  public:
   explicit SocketCanTransport(const std::string& ifname) : name_("socketcan:" + ifname) {
@@ -88,13 +82,13 @@ class SocketCanTransport final : public CanTransport {
       if (n < 0 && (errno == EAGAIN || errno == EINTR)) continue;
       if (n != ssize_t(sizeof(can_frame))) return ReceiveStatus::kFailed;
       // Kernel receive time (CLOCK_REALTIME) moved onto CLOCK_MONOTONIC.
-      out->timestamp_ns = monotonicNs();
+      out->timestamp_ns = monotonicNs();  // when the kernel gives none
       for (cmsghdr* c = CMSG_FIRSTHDR(&msg); c; c = CMSG_NXTHDR(&msg, c))
         if (c->cmsg_level == SOL_SOCKET && c->cmsg_type == SO_TIMESTAMPING) {
           timespec ts[3];
           std::memcpy(ts, CMSG_DATA(c), sizeof(ts));
           const int64_t rx_real = int64_t(ts[0].tv_sec) * 1'000'000'000 + ts[0].tv_nsec;
-          out->timestamp_ns -= realtimeNs() - rx_real;
+          out->timestamp_ns = realtimeToMonotonicNs(rx_real);
         }
       if (out->frame.can_id & CAN_ERR_FLAG) {
         state_ = nextBusState(state_, out->frame);

@@ -23,7 +23,6 @@ enum class Code {
   kRecovering,
   kResumed,
   kRefused,
-  kBusy
 };
 struct RawEvent {
   int64_t t_ns;
@@ -68,8 +67,6 @@ const char* describe(Code c) {
       return "drives enabled: motion resumed";
     case Code::kRefused:
       return "a command failed its finite/limit check and was not sent";
-    case Code::kBusy:
-      return "the bus refused a frame";
   }
   return "?";
 }
@@ -78,6 +75,12 @@ bool anyIn(const JointBusStates& s, DriveState d) {
   for (DriveState x : s.state)
     if (x == d) return true;
   return false;
+}
+
+bool allIn(const JointBusStates& s, DriveState d) {
+  for (DriveState x : s.state)
+    if (x != d) return false;
+  return true;
 }
 
 }  // namespace
@@ -187,7 +190,7 @@ BusReachResult runBusReach(bus::CanTransport& bus, const RobotModel& model, cons
         case Mode::kRunning: {
           // Also when a drive left the enabled state by itself (its watchdog, the bridge
           // stopping): commands would be ignored, so go through the recovery path.
-          const bool all_enabled = master.allIn(DriveState::kEnabled);
+          const bool all_enabled = allIn(st, DriveState::kEnabled);
           if (h != BusHealth::kOk || !all_enabled) {
             master.sendRequest(DriveRequest::kDisable);
             mode = Mode::kStopped;
@@ -240,7 +243,7 @@ BusReachResult runBusReach(bus::CanTransport& bus, const RobotModel& model, cons
             fresh_since = 0;
             return true;
           }
-          if (master.allIn(DriveState::kEnabled)) {
+          if (allIn(st, DriveState::kEnabled)) {
             reach.restart();
             mode = Mode::kRunning;
             ring.push(now, Code::kResumed);

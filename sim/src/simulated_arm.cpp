@@ -4,17 +4,11 @@
 
 namespace ngpmpc::sim {
 
-std::vector<bridge::DriveLimits> driveLimits(const robot::RobotModel& model) {
-  const robot::JointLimits& lim = model.limits();
-  std::vector<bridge::DriveLimits> out;
-  for (int j = 0; j < model.dof(); ++j)
-    out.push_back({lim.lower[j], lim.upper[j], lim.velocity[j], lim.acceleration[j]});
-  return out;
-}
-
 SimulatedArm::SimulatedArm(const robot::RobotModel& model, const Eigen::VectorXd& q0, double bw)
     : q_(model.clampToLimits(q0)), qd_(Eigen::VectorXd::Zero(model.dof())) {
-  const std::vector<bridge::DriveLimits> limits = driveLimits(model);
+  const robot::JointLimits& lim = model.limits();
+  const std::vector<bridge::DriveLimits> limits =
+      bridge::driveLimits(lim.lower, lim.upper, lim.velocity, lim.acceleration);
   for (int j = 0; j < model.dof(); ++j) {
     drives_.emplace_back(limits[j], q_[j], bw);
     drives_.back().resumeTracking();

@@ -41,12 +41,6 @@ std::string fourccString(uint32_t f) {
   return {char(f & 0xFF), char((f >> 8) & 0xFF), char((f >> 16) & 0xFF), char((f >> 24) & 0xFF)};
 }
 
-int64_t realtimeNs() {
-  timespec ts;
-  clock_gettime(CLOCK_REALTIME, &ts);
-  return int64_t(ts.tv_sec) * 1'000'000'000 + ts.tv_nsec;
-}
-
 }  // namespace
 
 const char* toString(PixelFormat f) {
@@ -211,7 +205,7 @@ bool V4l2Camera::grab(CameraFrame* frame, int timeout_ms) {
   }
   int64_t t = int64_t(b.timestamp.tv_sec) * 1'000'000'000 + int64_t(b.timestamp.tv_usec) * 1000;
   if ((b.flags & V4L2_BUF_FLAG_TIMESTAMP_MASK) != V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC)
-    t = t == 0 ? bus::monotonicNs() : bus::monotonicNs() - (realtimeNs() - t);
+    t = t == 0 ? bus::monotonicNs() : bus::realtimeToMonotonicNs(t);
   frame->timestamp_ns = t;
   frame->sequence = b.sequence;
   if (xioctl(fd_, VIDIOC_QBUF, &b) < 0)

@@ -11,12 +11,21 @@
 // Used by the firmware bridge (one per joint) and by the in-process simulated arm, so both move
 // alike.
 
+#include <Eigen/Core>
+#include <vector>
+
 namespace ngpmpc::bridge {
 
 struct DriveLimits {
   double lower_rad = 0, upper_rad = 0;
   double velocity_rad_s = 0, acceleration_rad_s2 = 0;
 };
+
+/// One DriveLimits per joint from per-joint vectors of equal length (a robot model's limits).
+std::vector<DriveLimits> driveLimits(const Eigen::VectorXd& lower_rad,
+                                     const Eigen::VectorXd& upper_rad,
+                                     const Eigen::VectorXd& velocity_rad_s,
+                                     const Eigen::VectorXd& acceleration_rad_s2);
 
 enum class DriveMotion {
   kTracking,  ///< following commands

@@ -55,5 +55,7 @@ std::unique_ptr<CanTransport> openTransport(const std::string& spec);
 
 /// CLOCK_MONOTONIC now, in nanoseconds.
 int64_t monotonicNs();
+/// A CLOCK_REALTIME time (kernel timestamps of sockets and cameras) on CLOCK_MONOTONIC.
+int64_t realtimeToMonotonicNs(int64_t realtime_ns);
 
 }  // namespace ngpmpc::bus

@@ -26,8 +26,6 @@ class ReachController {
   void restart() { controller_.reset(); }
 
   bool guided() const { return guide_.has_value(); }
-  const Eigen::Isometry3d& goal() const { return goal_; }
-  MppiController& controller() { return controller_; }
 
  private:
   const RobotModel& model_;

@@ -12,9 +12,6 @@
 
 namespace ngpmpc::sim {
 
-/// The drive limits of `model`'s joints.
-std::vector<bridge::DriveLimits> driveLimits(const robot::RobotModel& model);
-
 class SimulatedArm {
  public:
   SimulatedArm(const robot::RobotModel& model, const Eigen::VectorXd& q0,
