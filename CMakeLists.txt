@@ -26,6 +26,10 @@ find_package(nlohmann_json REQUIRED)
 find_package(CLI11 CONFIG QUIET)
 find_package(spdlog REQUIRED)
 find_package(Threads REQUIRED)
+find_package(Protobuf REQUIRED)
+find_package(gRPC CONFIG REQUIRED)
+find_package(SQLite3 REQUIRED)
+find_package(ZLIB REQUIRED)
 
 # Warnings-as-errors and the sanitizer apply to the project's own targets only.
 function(ngpmpc_target_defaults target)
@@ -76,6 +80,7 @@ function(ngpmpc_add_test)
                        DISCOVERY_TIMEOUT 60)
 endfunction()
 
+add_subdirectory(proto)
 add_subdirectory(common)
 add_subdirectory(firmware_bridge)
 add_subdirectory(robot_client)

@@ -22,6 +22,13 @@ target_compile_definitions(ngpmpc_robot PRIVATE
   NGPMPC_ROBOTS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/robots")
 ngpmpc_target_defaults(ngpmpc_robot)
 
+# The reconstruction server's C++ client.
+add_library(ngpmpc_recon_client STATIC src/reconstruction_client.cpp)
+target_include_directories(ngpmpc_recon_client PUBLIC include)
+target_link_libraries(ngpmpc_recon_client PUBLIC ngpmpc_common ngpmpc_proto gRPC::grpc++
+                                          PRIVATE ZLIB::ZLIB)
+ngpmpc_target_defaults(ngpmpc_recon_client)
+
 if(NGPMPC_BUILD_TESTS)
   ngpmpc_add_test(NAME robot_test LABELS unit
     SOURCES test/robot_model_test.cpp test/esdf_map_test.cpp test/mppi_test.cpp

@@ -10,6 +10,25 @@ target_link_libraries(ngpmpc_server
   PRIVATE TBB::tbb OpenVDB::openvdb opencv_imgcodecs opencv_imgproc)
 ngpmpc_target_defaults(ngpmpc_server)
 
+# The reconstruction service: validation, durable store, scheduler, gRPC service.
+add_library(ngpmpc_service STATIC
+  src/frame_validation.cpp
+  src/frame_store.cpp
+  src/job_scheduler.cpp
+  src/service.cpp)
+target_include_directories(ngpmpc_service PUBLIC include)
+target_link_libraries(ngpmpc_service
+  PUBLIC ngpmpc_server ngpmpc_proto gRPC::grpc++
+  PRIVATE gRPC::grpc++_reflection SQLite::SQLite3 ZLIB::ZLIB spdlog::spdlog opencv_imgcodecs)
+ngpmpc_target_defaults(ngpmpc_service)
+
+add_executable(ngpmpc-server app/server_main.cpp)
+target_link_libraries(ngpmpc-server PRIVATE ngpmpc_service spdlog::spdlog)
+if(TARGET CLI11::CLI11)
+  target_link_libraries(ngpmpc-server PRIVATE CLI11::CLI11)
+endif()
+ngpmpc_target_defaults(ngpmpc-server)
+
 if(NGPMPC_BUILD_TESTS)
   ngpmpc_add_test(NAME server_test LABELS unit
     SOURCES test/ngp_model_test.cpp test/extraction_test.cpp

@@ -38,3 +38,11 @@ endif()
 
 # The scan planner on the bundled scenes (reachability, prior clearance, coverage).
 ngpmpc_add_test(NAME scan_plan_test LABELS unit SOURCES scan_plan_test.cpp LIBS ngpmpc_sim)
+
+# The reconstruction server over gRPC on loopback, ngpmpc-server as a separate process.
+ngpmpc_add_test(NAME service_test LABELS service SERIAL SOURCES service_test.cpp
+  LIBS ngpmpc_recon_client ngpmpc_common ZLIB::ZLIB opencv_core opencv_imgcodecs)
+target_compile_definitions(service_test PRIVATE
+  NGPMPC_CLI="$<TARGET_FILE:ngpmpc>"
+  NGPMPC_SERVER="$<TARGET_FILE:ngpmpc-server>")
+add_dependencies(service_test ngpmpc ngpmpc-server)

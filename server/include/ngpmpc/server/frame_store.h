@@ -1,0 +1,102 @@
+#pragma once
+// The server's durable state: encoded frames as files under a data directory, scan and job
+// metadata in SQLite (WAL, synchronous=FULL).
+//
+// A frame is acknowledged only after its file is written and synced under a temporary name,
+// renamed into place, its directory synced, and its metadata row committed. Opening a store
+// after a crash removes what was never acknowledged (temporary files, files without a row) and
+// keeps everything that was.
+//
+// Layout:  DATA/meta.sqlite
+//          DATA/scans/<scan-id>/frames/<index>.png|.jpg
+//          DATA/scans/<scan-id>/transforms.json        (written when a job starts)
+//          DATA/jobs/<job-id>/result/                  (mesh.ply, esdf.vdb, esdf.esdf, report.json)
+
+#include <filesystem>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "ngpmpc/server/frame_validation.h"
+
+struct sqlite3;
+
+namespace ngpmpc::server {
+
+struct PutFrameResult {
+  pb::FrameAck::Result result = pb::FrameAck::STORED;
+  uint32_t crc32 = 0;
+  uint32_t frames_stored = 0;
+};
+
+/// What opening the store found and repaired.
+struct RecoveryReport {
+  int scans = 0, frames = 0, jobs = 0;
+  int orphan_files_removed = 0;  ///< written but never acknowledged
+  int missing_frames = 0;        ///< rows whose file was gone (dropped; the client re-sends)
+  std::vector<std::string> interrupted_jobs;  ///< were running when the server stopped
+};
+
+class FrameStore {
+ public:
+  FrameStore(const std::filesystem::path& data_dir, const FrameLimits& limits);
+  ~FrameStore();
+  FrameStore(const FrameStore&) = delete;
+  FrameStore& operator=(const FrameStore&) = delete;
+
+  const RecoveryReport& recovery() const { return recovery_; }
+  const FrameLimits& limits() const { return limits_; }
+  const std::filesystem::path& dataDir() const { return dir_; }
+
+  /// Every method below throws ServiceError with the client's status on a bad request and
+  /// changes nothing then.
+  pb::Scan createScan(const pb::CreateScanRequest& request);
+  pb::Scan getScan(std::string_view scan_id, bool with_frames) const;
+  std::vector<pb::Scan> listScans() const;
+  /// Removes the scan's rows, frames and its jobs' results (callers check no job is active).
+  void deleteScan(std::string_view scan_id);
+
+  /// Validates and stores one frame (durable when this returns).
+  PutFrameResult putFrame(const pb::FrameHeader& header, std::string_view bytes);
+  /// The stored bytes of one frame.
+  std::string readFrame(std::string_view scan_id, uint32_t frame_index) const;
+
+  /// Finishes the scan (no more frames) and records a queued job, in one transaction.
+  pb::Job createJob(std::string_view scan_id, const pb::JobOptions& options);
+  void saveJob(const pb::Job& job);
+  std::optional<pb::Job> findJob(std::string_view job_id) const;
+  pb::Job getJob(std::string_view job_id) const;  ///< NOT_FOUND when absent
+  /// Jobs in creation order (of one scan, or all when scan_id is empty).
+  std::vector<pb::Job> listJobs(std::string_view scan_id = {}) const;
+
+  /// Writes DATA/scans/<id>/transforms.json for the stored frames and returns its path.
+  std::filesystem::path writeDataset(std::string_view scan_id) const;
+  std::filesystem::path jobResultDir(std::string_view job_id) const;
+
+ private:
+  struct ScanRow;
+  std::optional<ScanRow> scanRow(std::string_view scan_id) const;
+  std::filesystem::path framePath(std::string_view scan_id, uint32_t index,
+                                  pb::ImageEncoding encoding) const;
+  std::shared_ptr<std::mutex> scanLock(const std::string& scan_id);
+  void recover();
+
+  std::filesystem::path dir_;
+  FrameLimits limits_;
+  sqlite3* db_ = nullptr;
+  mutable std::mutex db_mutex_;  ///< one connection, one user at a time
+  std::mutex locks_mutex_;
+  std::map<std::string, std::shared_ptr<std::mutex>> scan_locks_;
+  RecoveryReport recovery_;
+};
+
+/// Writes a whole file durably: temporary name, fsync, rename, fsync of the directory.
+void writeFileDurably(const std::filesystem::path& path, std::string_view bytes);
+/// fsync of a directory (after a rename or create inside it).
+void syncDirectory(const std::filesystem::path& dir);
+
+}  // namespace ngpmpc::server

@@ -1,0 +1,64 @@
+#pragma once
+// The gRPC face of the server: the Reconstruction service of proto/reconstruction.proto over a
+// FrameStore and a JobScheduler, plus grpc.health.v1 and (optionally) reflection.
+
+#include <grpcpp/grpcpp.h>
+
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "ngpmpc/server/frame_store.h"
+#include "ngpmpc/server/job_scheduler.h"
+#include "reconstruction.grpc.pb.h"
+
+namespace ngpmpc::server {
+
+struct ServerConfig {
+  std::filesystem::path data_dir;
+  std::string listen = "127.0.0.1:50051";  ///< host:port; port 0 picks a free one
+  FrameLimits limits;
+  SchedulerOptions scheduler;
+  /// Largest gRPC message accepted (frames travel in data parts of at most this size).
+  int max_message_bytes = 8 << 20;
+  // Security: TLS when cert and key are set; mutual TLS when client_ca is set too.
+  std::string tls_cert_file, tls_key_file, tls_client_ca_file;
+  /// Accepted bearer tokens; empty: no token check.
+  std::vector<std::string> tokens;
+  bool reflection = false;
+  double shutdown_grace_s = 30;  ///< running jobs get this long to finish on SIGTERM
+  std::string validate() const;
+};
+
+/// "authorization: Bearer <token>" checked in constant time against the accepted tokens.
+grpc::Status checkBearerToken(const grpc::ServerContext& context,
+                              const std::vector<std::string>& tokens);
+
+class ReconstructionServer {
+ public:
+  /// Opens the store (recovering it), starts the scheduler and listens; throws with the reason
+  /// when the address cannot be bound or a file cannot be read.
+  explicit ReconstructionServer(const ServerConfig& config);
+  ~ReconstructionServer();
+  int port() const { return port_; }
+  const FrameStore& store() const { return *store_; }
+  /// Health NOT_SERVING, no new calls, running jobs finish within the grace period or are
+  /// queued again, then the listener closes. Idempotent.
+  void shutdown();
+  void wait();
+
+ private:
+  class Service;
+  ServerConfig config_;
+  std::unique_ptr<FrameStore> store_;
+  std::unique_ptr<JobScheduler> scheduler_;
+  std::unique_ptr<Service> service_;
+  std::unique_ptr<grpc::Server> server_;
+  int port_ = 0;
+  bool shut_down_ = false;
+};
+
+/// The service name under which health is reported.
+inline constexpr const char* kServiceName = "ngpmpc.reconstruction.v1.Reconstruction";
+
+}  // namespace ngpmpc::server

@@ -1,0 +1,597 @@
+#include "ngpmpc/server/frame_store.h"
+
+#include <fcntl.h>
+#include <sqlite3.h>
+#include <unistd.h>
+
+#include <spdlog/spdlog.h>
+#include <atomic>
+#include <cerrno>
+#include <chrono>
+#include <cstring>
+#include <fstream>
+#include <set>
+
+#include "ngpmpc/common/transforms_json.h"
+
+namespace ngpmpc::server {
+
+namespace fs = std::filesystem;
+
+struct FrameStore::ScanRow {
+  pb::Scan scan;  // without frames
+  CameraIntrinsics intrinsics;
+};
+
+namespace {
+
+int64_t nowUnixMs() {
+  return std::chrono::duration_cast<std::chrono::milliseconds>(
+             std::chrono::system_clock::now().time_since_epoch())
+      .count();
+}
+
+[[noreturn]] void internal(const std::string& what) { throw ServiceError(Code::kInternal, what); }
+
+// One prepared statement; binds by position from 1, steps, resets on destruction.
+class Stmt {
+ public:
+  Stmt(sqlite3* db, const char* sql) : db_(db) {
+    if (sqlite3_prepare_v2(db, sql, -1, &s_, nullptr) != SQLITE_OK)
+      internal(std::string("metadata: prepare failed: ") + sqlite3_errmsg(db));
+  }
+  ~Stmt() { sqlite3_finalize(s_); }
+  Stmt(const Stmt&) = delete;
+  Stmt& operator=(const Stmt&) = delete;
+  Stmt& bind(int i, int64_t v) {
+    check(sqlite3_bind_int64(s_, i, v));
+    return *this;
+  }
+  Stmt& bind(int i, std::string_view v) {
+    check(sqlite3_bind_text(s_, i, v.data(), int(v.size()), SQLITE_TRANSIENT));
+    return *this;
+  }
+  Stmt& blob(int i, const std::string& v) {
+    check(sqlite3_bind_blob(s_, i, v.data(), int(v.size()), SQLITE_TRANSIENT));
+    return *this;
+  }
+  /// True while there is a row.
+  bool step() {
+    const int rc = sqlite3_step(s_);
+    if (rc == SQLITE_ROW) return true;
+    if (rc == SQLITE_DONE) return false;
+    internal(std::string("metadata: ") + sqlite3_errmsg(db_));
+  }
+  void run() { step(); }
+  int64_t integer(int col) const { return sqlite3_column_int64(s_, col); }
+  std::string text(int col) const {
+    const auto* p = reinterpret_cast<const char*>(sqlite3_column_text(s_, col));
+    return p ? std::string(p, size_t(sqlite3_column_bytes(s_, col))) : std::string();
+  }
+  std::string bytes(int col) const {
+    const auto* p = static_cast<const char*>(sqlite3_column_blob(s_, col));
+    return p ? std::string(p, size_t(sqlite3_column_bytes(s_, col))) : std::string();
+  }
+
+ private:
+  void check(int rc) {
+    if (rc != SQLITE_OK) internal(std::string("metadata: bind failed: ") + sqlite3_errmsg(db_));
+  }
+  sqlite3* db_;
+  sqlite3_stmt* s_ = nullptr;
+};
+
+void exec(sqlite3* db, const char* sql) {
+  char* error = nullptr;
+  if (sqlite3_exec(db, sql, nullptr, nullptr, &error) != SQLITE_OK) {
+    const std::string message = error ? error : "unknown";
+    sqlite3_free(error);
+    internal(std::string("metadata: ") + message + " in: " + sql);
+  }
+}
+
+// BEGIN IMMEDIATE .. COMMIT, rolled back when the scope is left by an exception.
+class Transaction {
+ public:
+  explicit Transaction(sqlite3* db) : db_(db) { exec(db_, "BEGIN IMMEDIATE"); }
+  ~Transaction() {
+    if (!committed_) sqlite3_exec(db_, "ROLLBACK", nullptr, nullptr, nullptr);
+  }
+  void commit() {
+    exec(db_, "COMMIT");
+    committed_ = true;
+  }
+
+ private:
+  sqlite3* db_;
+  bool committed_ = false;
+};
+
+template <typename Message>
+std::string serialized(const Message& m) {
+  std::string s;
+  if (!m.SerializeToString(&s)) internal("metadata: cannot serialise a record");
+  return s;
+}
+template <typename Message>
+Message parsed(const std::string& bytes) {
+  Message m;
+  if (!m.ParseFromString(bytes)) internal("metadata: a stored record does not parse");
+  return m;
+}
+
+void writeAll(int fd, std::string_view bytes, const fs::path& path) {
+  size_t at = 0;
+  while (at < bytes.size()) {
+    const ssize_t n = ::write(fd, bytes.data() + at, bytes.size() - at);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) internal("store: write " + path.string() + ": " + std::strerror(errno));
+    at += size_t(n);
+  }
+}
+
+std::string readAll(const fs::path& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) internal("store: cannot read " + path.string());
+  return std::string(std::istreambuf_iterator<char>(in), {});
+}
+
+const char* extensionOf(pb::ImageEncoding e) { return e == pb::JPEG ? ".jpg" : ".png"; }
+
+std::atomic<uint64_t> g_temp_counter{0};
+
+}  // namespace
+
+void syncDirectory(const fs::path& dir) {
+  const int fd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+  if (fd < 0) internal("store: open " + dir.string() + ": " + std::strerror(errno));
+  const int rc = ::fsync(fd);
+  const int err = errno;
+  ::close(fd);
+  if (rc != 0) internal("store: fsync " + dir.string() + ": " + std::strerror(err));
+}
+
+void writeFileDurably(const fs::path& path, std::string_view bytes) {
+  const fs::path temp =
+      path.parent_path() / (".tmp-" + std::to_string(::getpid()) + "-" +
+                            std::to_string(g_temp_counter++) + "-" + path.filename().string());
+  const int fd = ::open(temp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+  if (fd < 0) internal("store: create " + temp.string() + ": " + std::strerror(errno));
+  try {
+    writeAll(fd, bytes, temp);
+    if (::fsync(fd) != 0) internal("store: fsync " + temp.string() + ": " + std::strerror(errno));
+  } catch (...) {
+    ::close(fd);
+    ::unlink(temp.c_str());
+    throw;
+  }
+  ::close(fd);
+  if (::rename(temp.c_str(), path.c_str()) != 0) {
+    const int err = errno;
+    ::unlink(temp.c_str());
+    internal("store: rename to " + path.string() + ": " + std::strerror(err));
+  }
+  syncDirectory(path.parent_path());
+}
+
+FrameStore::FrameStore(const fs::path& data_dir, const FrameLimits& limits)
+    : dir_(data_dir), limits_(limits) {
+  if (const std::string e = limits.validate(); !e.empty())
+    throw std::invalid_argument("limits: " + e);
+  std::error_code ec;
+  fs::create_directories(dir_ / "scans", ec);
+  fs::create_directories(dir_ / "jobs", ec);
+  if (!fs::is_directory(dir_ / "scans") || !fs::is_directory(dir_ / "jobs"))
+    throw std::runtime_error("data directory " + dir_.string() + ": cannot create (" +
+                             ec.message() + ")");
+  const fs::path db_path = dir_ / "meta.sqlite";
+  if (sqlite3_open_v2(db_path.c_str(), &db_,
+                      SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_FULLMUTEX,
+                      nullptr) != SQLITE_OK) {
+    const std::string message = db_ ? sqlite3_errmsg(db_) : "out of memory";
+    sqlite3_close(db_);
+    throw std::runtime_error(db_path.string() + ": " + message);
+  }
+  sqlite3_busy_timeout(db_, 5000);
+  exec(db_, "PRAGMA journal_mode=WAL");
+  exec(db_, "PRAGMA synchronous=FULL");
+  exec(db_,
+       "CREATE TABLE IF NOT EXISTS scans(id TEXT PRIMARY KEY, record BLOB NOT NULL);"
+       "CREATE TABLE IF NOT EXISTS frames(scan_id TEXT NOT NULL, idx INTEGER NOT NULL,"
+       " encoding INTEGER NOT NULL, size INTEGER NOT NULL, crc INTEGER NOT NULL,"
+       " header BLOB NOT NULL, PRIMARY KEY(scan_id, idx));"
+       "CREATE TABLE IF NOT EXISTS jobs(seq INTEGER PRIMARY KEY AUTOINCREMENT,"
+       " id TEXT UNIQUE NOT NULL, scan_id TEXT NOT NULL, record BLOB NOT NULL);");
+  recover();
+}
+
+FrameStore::~FrameStore() { sqlite3_close(db_); }
+
+void FrameStore::recover() {
+  std::lock_guard lock(db_mutex_);
+  // Frames: a file without a row was never acknowledged; a row without its file cannot be
+  // served and is dropped so that the client's resume sends the frame again.
+  std::map<std::string, std::set<std::string>> expected;  // scan -> file names
+  {
+    Stmt s(db_, "SELECT scan_id, idx, encoding FROM frames");
+    while (s.step())
+      expected[s.text(0)].insert(
+          framePath(s.text(0), uint32_t(s.integer(1)), pb::ImageEncoding(s.integer(2)))
+              .filename()
+              .string());
+  }
+  std::vector<std::pair<std::string, uint32_t>> missing;
+  {
+    Stmt s(db_, "SELECT scan_id, idx, encoding FROM frames");
+    while (s.step()) {
+      const uint32_t idx = uint32_t(s.integer(1));
+      if (!fs::exists(framePath(s.text(0), idx, pb::ImageEncoding(s.integer(2)))))
+        missing.emplace_back(s.text(0), idx);
+      ++recovery_.frames;
+    }
+  }
+  std::set<std::string> scans;
+  {
+    Stmt s(db_, "SELECT id FROM scans");
+    while (s.step()) scans.insert(s.text(0));
+  }
+  recovery_.scans = int(scans.size());
+  for (const auto& entry : fs::directory_iterator(dir_ / "scans")) {
+    const std::string id = entry.path().filename().string();
+    if (!scans.count(id)) {  // created on disk, never committed
+      fs::remove_all(entry.path());
+      continue;
+    }
+    const fs::path frames = entry.path() / "frames";
+    if (!fs::is_directory(frames)) continue;
+    for (const auto& f : fs::directory_iterator(frames))
+      if (!expected[id].count(f.path().filename().string())) {
+        fs::remove(f.path());
+        ++recovery_.orphan_files_removed;
+      }
+  }
+  for (const auto& [scan, idx] : missing) {
+    spdlog::error("store: frame {} of {} lost its file; dropped so that it is sent again", idx,
+                  scan);
+    Stmt(db_, "DELETE FROM frames WHERE scan_id = ? AND idx = ?").bind(1, scan).bind(2, idx).run();
+    ++recovery_.missing_frames;
+  }
+  // Recount every scan from its rows (a crash cannot leave them apart, but a dropped row can).
+  for (const std::string& id : scans) {
+    Stmt s(db_, "SELECT record FROM scans WHERE id = ?");
+    s.bind(1, id);
+    if (!s.step()) continue;
+    pb::Scan scan = parsed<pb::Scan>(s.bytes(0));
+    Stmt c(db_, "SELECT COUNT(*), COALESCE(SUM(size), 0) FROM frames WHERE scan_id = ?");
+    c.bind(1, id);
+    c.step();
+    if (scan.frame_count() != uint32_t(c.integer(0)) ||
+        scan.total_bytes() != uint64_t(c.integer(1))) {
+      scan.set_frame_count(uint32_t(c.integer(0)));
+      scan.set_total_bytes(uint64_t(c.integer(1)));
+      Stmt(db_, "UPDATE scans SET record = ? WHERE id = ?")
+          .blob(1, serialized(scan))
+          .bind(2, id)
+          .run();
+    }
+  }
+  // Jobs: results of finished jobs stay; partial output of unfinished ones goes.
+  std::set<std::string> jobs;
+  {
+    Stmt s(db_, "SELECT id, record FROM jobs");
+    while (s.step()) {
+      const pb::Job job = parsed<pb::Job>(s.bytes(1));
+      jobs.insert(job.job_id());
+      if (job.state() == pb::JOB_RUNNING) recovery_.interrupted_jobs.push_back(job.job_id());
+      if (job.state() != pb::JOB_SUCCEEDED)
+        fs::remove_all(jobResultDir(job.job_id()).parent_path());
+    }
+  }
+  recovery_.jobs = int(jobs.size());
+  for (const auto& entry : fs::directory_iterator(dir_ / "jobs"))
+    if (!jobs.count(entry.path().filename().string())) fs::remove_all(entry.path());
+}
+
+std::optional<FrameStore::ScanRow> FrameStore::scanRow(std::string_view scan_id) const {
+  if (!isWellFormedId(scan_id, "scan")) return std::nullopt;
+  std::lock_guard lock(db_mutex_);
+  Stmt s(db_, "SELECT record FROM scans WHERE id = ?");
+  s.bind(1, scan_id);
+  if (!s.step()) return std::nullopt;
+  ScanRow row;
+  row.scan = parsed<pb::Scan>(s.bytes(0));
+  row.intrinsics = checkIntrinsics(row.scan.intrinsics(), FrameLimits{});
+  return row;
+}
+
+namespace {
+[[noreturn]] void scanNotFound(std::string_view scan_id) {
+  throw ServiceError(Code::kNotFound,
+                     "scan_id: no scan '" + std::string(scan_id.substr(0, 64)) + "'");
+}
+}  // namespace
+
+fs::path FrameStore::framePath(std::string_view scan_id, uint32_t index,
+                               pb::ImageEncoding encoding) const {
+  char name[32];
+  std::snprintf(name, sizeof name, "%06u%s", index, extensionOf(encoding));
+  return dir_ / "scans" / std::string(scan_id) / "frames" / name;
+}
+
+std::shared_ptr<std::mutex> FrameStore::scanLock(const std::string& scan_id) {
+  std::lock_guard lock(locks_mutex_);
+  auto& m = scan_locks_[scan_id];
+  if (!m) m = std::make_shared<std::mutex>();
+  return m;
+}
+
+pb::Scan FrameStore::createScan(const pb::CreateScanRequest& r) {
+  checkCreateScan(r, limits_);
+  pb::Scan scan;
+  scan.set_scan_id(newId("scan"));
+  scan.set_state(pb::SCAN_OPEN);
+  *scan.mutable_intrinsics() = r.intrinsics();
+  *scan.mutable_workspace() = r.workspace();
+  scan.set_frame_id(r.frame_id().empty() ? "base" : r.frame_id());
+  scan.set_label(r.label());
+  scan.set_created_unix_ms(nowUnixMs());
+  const fs::path frames = dir_ / "scans" / scan.scan_id() / "frames";
+  fs::create_directories(frames);
+  syncDirectory(frames.parent_path());
+  syncDirectory(dir_ / "scans");
+  std::lock_guard lock(db_mutex_);
+  Stmt(db_, "INSERT INTO scans(id, record) VALUES(?, ?)")
+      .bind(1, scan.scan_id())
+      .blob(2, serialized(scan))
+      .run();
+  return scan;
+}
+
+pb::Scan FrameStore::getScan(std::string_view scan_id, bool with_frames) const {
+  std::optional<ScanRow> row = scanRow(scan_id);
+  if (!row) scanNotFound(scan_id);
+  if (with_frames) {
+    std::lock_guard lock(db_mutex_);
+    Stmt s(db_, "SELECT idx, size, crc FROM frames WHERE scan_id = ? ORDER BY idx");
+    s.bind(1, scan_id);
+    while (s.step()) {
+      pb::StoredFrame* f = row->scan.add_frames();
+      f->set_frame_index(uint32_t(s.integer(0)));
+      f->set_size_bytes(uint64_t(s.integer(1)));
+      f->set_crc32(uint32_t(s.integer(2)));
+    }
+  }
+  return row->scan;
+}
+
+std::vector<pb::Scan> FrameStore::listScans() const {
+  std::lock_guard lock(db_mutex_);
+  std::vector<pb::Scan> scans;
+  Stmt s(db_, "SELECT record FROM scans ORDER BY rowid");
+  while (s.step()) scans.push_back(parsed<pb::Scan>(s.bytes(0)));
+  return scans;
+}
+
+void FrameStore::deleteScan(std::string_view scan_id) {
+  if (!scanRow(scan_id)) scanNotFound(scan_id);
+  const std::shared_ptr<std::mutex> scan_mutex = scanLock(std::string(scan_id));
+  std::lock_guard scan_lock(*scan_mutex);
+  std::vector<std::string> jobs;
+  {
+    std::lock_guard lock(db_mutex_);
+    {
+      Stmt s(db_, "SELECT id FROM jobs WHERE scan_id = ?");
+      s.bind(1, scan_id);
+      while (s.step()) jobs.push_back(s.text(0));
+    }
+    Transaction tx(db_);
+    Stmt(db_, "DELETE FROM frames WHERE scan_id = ?").bind(1, scan_id).run();
+    Stmt(db_, "DELETE FROM jobs WHERE scan_id = ?").bind(1, scan_id).run();
+    Stmt(db_, "DELETE FROM scans WHERE id = ?").bind(1, scan_id).run();
+    tx.commit();
+  }
+  // Rows first: a crash between the two leaves files that the next open removes.
+  fs::remove_all(dir_ / "scans" / std::string(scan_id));
+  for (const std::string& job : jobs) fs::remove_all(dir_ / "jobs" / job);
+}
+
+PutFrameResult FrameStore::putFrame(const pb::FrameHeader& h, std::string_view bytes) {
+  checkFrameHeader(h, limits_);
+  std::optional<ScanRow> row = scanRow(h.scan_id());
+  if (!row) scanNotFound(h.scan_id());
+  checkFrame(h, bytes, row->intrinsics, limits_);
+  const uint32_t crc = crc32Of(bytes);
+
+  const std::shared_ptr<std::mutex> scan_mutex = scanLock(h.scan_id());
+  std::lock_guard scan_lock(*scan_mutex);
+  row = scanRow(h.scan_id());  // again, under the scan's lock
+  if (!row) scanNotFound(h.scan_id());
+  pb::FrameHeader stored_header = h;
+  stored_header.set_size_bytes(bytes.size());
+  {
+    std::lock_guard lock(db_mutex_);
+    Stmt s(db_, "SELECT size, crc, header FROM frames WHERE scan_id = ? AND idx = ?");
+    s.bind(1, h.scan_id()).bind(2, h.frame_index());
+    if (s.step()) {
+      const pb::FrameHeader old = parsed<pb::FrameHeader>(s.bytes(2));
+      const bool same_pose = [&] {
+        for (int i = 0; i < 16; ++i)
+          if (old.camera_to_base(i) != h.camera_to_base(i)) return false;
+        return true;
+      }();
+      bool same = uint64_t(s.integer(0)) == bytes.size() && uint32_t(s.integer(1)) == crc &&
+                  same_pose && old.encoding() == h.encoding() &&
+                  old.timestamp_ns() == h.timestamp_ns();
+      if (same) same = readAll(framePath(h.scan_id(), h.frame_index(), h.encoding())) == bytes;
+      if (!same)
+        throw ServiceError(Code::kAlreadyExists,
+                           "frame_index: " + std::to_string(h.frame_index()) +
+                               " is already stored with other content (stored crc32 " +
+                               std::to_string(uint32_t(s.integer(1))) + ", sent " +
+                               std::to_string(crc) + ")");
+      return {pb::FrameAck::ALREADY_STORED, crc, row->scan.frame_count()};
+    }
+  }
+  if (row->scan.state() != pb::SCAN_OPEN)
+    throw ServiceError(Code::kFailedPrecondition,
+                       "scan_id: " + h.scan_id() +
+                           " is finished (a reconstruction was started); "
+                           "it takes no more frames");
+  if (row->scan.frame_count() + 1 > limits_.max_frames_per_scan)
+    throw ServiceError(Code::kResourceExhausted,
+                       "frames: the scan holds " + std::to_string(row->scan.frame_count()) +
+                           " frames, the limit is " + std::to_string(limits_.max_frames_per_scan));
+  if (row->scan.total_bytes() + bytes.size() > limits_.max_scan_bytes)
+    throw ServiceError(Code::kResourceExhausted,
+                       "bytes: the scan would hold " +
+                           std::to_string(row->scan.total_bytes() + bytes.size()) +
+                           " bytes, the limit is " + std::to_string(limits_.max_scan_bytes));
+
+  writeFileDurably(framePath(h.scan_id(), h.frame_index(), h.encoding()), bytes);
+  pb::Scan scan = row->scan;
+  scan.set_frame_count(scan.frame_count() + 1);
+  scan.set_total_bytes(scan.total_bytes() + bytes.size());
+  {
+    std::lock_guard lock(db_mutex_);
+    Transaction tx(db_);
+    Stmt(db_,
+         "INSERT INTO frames(scan_id, idx, encoding, size, crc, header)"
+         " VALUES(?, ?, ?, ?, ?, ?)")
+        .bind(1, h.scan_id())
+        .bind(2, h.frame_index())
+        .bind(3, int64_t(h.encoding()))
+        .bind(4, int64_t(bytes.size()))
+        .bind(5, int64_t(crc))
+        .blob(6, serialized(stored_header))
+        .run();
+    Stmt(db_, "UPDATE scans SET record = ? WHERE id = ?")
+        .blob(1, serialized(scan))
+        .bind(2, h.scan_id())
+        .run();
+    tx.commit();
+  }
+  return {pb::FrameAck::STORED, crc, scan.frame_count()};
+}
+
+std::string FrameStore::readFrame(std::string_view scan_id, uint32_t frame_index) const {
+  if (!scanRow(scan_id)) scanNotFound(scan_id);
+  std::lock_guard lock(db_mutex_);
+  Stmt s(db_, "SELECT encoding FROM frames WHERE scan_id = ? AND idx = ?");
+  s.bind(1, scan_id).bind(2, frame_index);
+  if (!s.step())
+    throw ServiceError(Code::kNotFound, "frame_index: " + std::to_string(frame_index) +
+                                            " is not stored in " + std::string(scan_id));
+  return readAll(framePath(scan_id, frame_index, pb::ImageEncoding(s.integer(0))));
+}
+
+pb::Job FrameStore::createJob(std::string_view scan_id, const pb::JobOptions& options) {
+  std::optional<ScanRow> row = scanRow(scan_id);
+  if (!row) scanNotFound(scan_id);
+  const std::shared_ptr<std::mutex> scan_mutex = scanLock(std::string(scan_id));
+  std::lock_guard scan_lock(*scan_mutex);
+  row = scanRow(scan_id);
+  if (!row) scanNotFound(scan_id);
+  if (row->scan.frame_count() < 2)
+    throw ServiceError(Code::kFailedPrecondition, "scan_id: " + std::string(scan_id) + " holds " +
+                                                      std::to_string(row->scan.frame_count()) +
+                                                      " frames; a reconstruction needs at least 2");
+  pb::Job job;
+  job.set_job_id(newId("job"));
+  job.set_scan_id(std::string(scan_id));
+  job.set_state(pb::JOB_QUEUED);
+  job.set_stage(pb::STAGE_WAITING);
+  *job.mutable_options() = options;
+  job.set_iterations_total(options.iterations());
+  job.set_eta_s(-1);
+  job.set_created_unix_ms(nowUnixMs());
+  pb::Scan scan = row->scan;
+  scan.set_state(pb::SCAN_FINISHED);
+  std::lock_guard lock(db_mutex_);
+  Transaction tx(db_);
+  Stmt(db_, "UPDATE scans SET record = ? WHERE id = ?")
+      .blob(1, serialized(scan))
+      .bind(2, scan_id)
+      .run();
+  Stmt(db_, "INSERT INTO jobs(id, scan_id, record) VALUES(?, ?, ?)")
+      .bind(1, job.job_id())
+      .bind(2, scan_id)
+      .blob(3, serialized(job))
+      .run();
+  tx.commit();
+  return job;
+}
+
+void FrameStore::saveJob(const pb::Job& job) {
+  std::lock_guard lock(db_mutex_);
+  Stmt(db_, "UPDATE jobs SET record = ? WHERE id = ?")
+      .blob(1, serialized(job))
+      .bind(2, job.job_id())
+      .run();
+}
+
+std::optional<pb::Job> FrameStore::findJob(std::string_view job_id) const {
+  if (!isWellFormedId(job_id, "job")) return std::nullopt;
+  std::lock_guard lock(db_mutex_);
+  Stmt s(db_, "SELECT record FROM jobs WHERE id = ?");
+  s.bind(1, job_id);
+  if (!s.step()) return std::nullopt;
+  return parsed<pb::Job>(s.bytes(0));
+}
+
+pb::Job FrameStore::getJob(std::string_view job_id) const {
+  std::optional<pb::Job> job = findJob(job_id);
+  if (!job)
+    throw ServiceError(Code::kNotFound,
+                       "job_id: no job '" + std::string(job_id.substr(0, 64)) + "'");
+  return *job;
+}
+
+std::vector<pb::Job> FrameStore::listJobs(std::string_view scan_id) const {
+  std::lock_guard lock(db_mutex_);
+  std::vector<pb::Job> jobs;
+  Stmt s(db_, scan_id.empty() ? "SELECT record FROM jobs ORDER BY seq"
+                              : "SELECT record FROM jobs WHERE scan_id = ? ORDER BY seq");
+  if (!scan_id.empty()) s.bind(1, scan_id);
+  while (s.step()) jobs.push_back(parsed<pb::Job>(s.bytes(0)));
+  return jobs;
+}
+
+fs::path FrameStore::writeDataset(std::string_view scan_id) const {
+  std::optional<ScanRow> row = scanRow(scan_id);
+  if (!row) scanNotFound(scan_id);
+  ScanDataset d;
+  d.intrinsics = row->intrinsics;
+  {
+    std::lock_guard lock(db_mutex_);
+    Stmt s(db_, "SELECT idx, encoding, header FROM frames WHERE scan_id = ? ORDER BY idx");
+    s.bind(1, scan_id);
+    while (s.step()) {
+      const pb::FrameHeader h = parsed<pb::FrameHeader>(s.bytes(2));
+      ScanFrame f;
+      f.file_path =
+          "frames/" + framePath(scan_id, uint32_t(s.integer(0)), pb::ImageEncoding(s.integer(1)))
+                          .filename()
+                          .string();
+      Eigen::Matrix4d T;
+      for (int i = 0; i < 16; ++i) T(i / 4, i % 4) = h.camera_to_base(i);
+      f.T_base_camera.matrix() = T;
+      d.frames.push_back(f);
+    }
+  }
+  const pb::Box& w = row->scan.workspace();
+  d.extra = {{"frame", row->scan.frame_id()},
+             {"scan_id", row->scan.scan_id()},
+             {"units", "metres"},
+             {"workspace",
+              {{"min", {w.min().x(), w.min().y(), w.min().z()}},
+               {"max", {w.max().x(), w.max().y(), w.max().z()}}}}};
+  const fs::path path = dir_ / "scans" / std::string(scan_id) / "transforms.json";
+  writeTransformsJson(path, d);
+  return path;
+}
+
+fs::path FrameStore::jobResultDir(std::string_view job_id) const {
+  return dir_ / "jobs" / std::string(job_id) / "result";
+}
+
+}  // namespace ngpmpc::server
