@@ -12,3 +12,11 @@ target_link_libraries(joint_bus_soak PRIVATE ngpmpc_robot ngpmpc_bus nlohmann_js
 target_compile_definitions(joint_bus_soak PRIVATE NGPMPC_BRIDGE="$<TARGET_FILE:ngpmpc-bridge>")
 add_dependencies(joint_bus_soak ngpmpc-bridge)
 ngpmpc_target_defaults(joint_bus_soak)
+
+add_executable(service_bench service_bench.cpp)
+target_link_libraries(service_bench PRIVATE ngpmpc_recon_client opencv_core opencv_imgcodecs
+                                            opencv_imgproc)
+target_compile_definitions(service_bench PRIVATE NGPMPC_SERVER="$<TARGET_FILE:ngpmpc-server>"
+  NGPMPC_CLI="$<TARGET_FILE:ngpmpc>" NGPMPC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+add_dependencies(service_bench ngpmpc-server ngpmpc)
+ngpmpc_target_defaults(service_bench)

@@ -15,7 +15,9 @@ packages=(
   libyaml-cpp-dev liburdfdom-dev liburdfdom-headers-dev
   libsqlite3-dev
   libgrpc++-dev libprotobuf-dev protobuf-compiler protobuf-compiler-grpc
+  zlib1g-dev openssl
   libgtest-dev libgmock-dev libbenchmark-dev
+  clang libclang-rt-14-dev
   linux-libc-dev
 )
 # Kernel-interface tests (tests/kernel): Debian's kernel with its vcan and vivid modules, booted

@@ -37,8 +37,8 @@ if(NGPMPC_BUILD_TESTS)
   target_compile_definitions(robot_test PRIVATE NGPMPC_ROBOTS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/robots")
 endif()
 
-add_executable(ngpmpc-robot app/robot_main.cpp)
-target_link_libraries(ngpmpc-robot PRIVATE ngpmpc_robot ngpmpc_common spdlog::spdlog
+add_executable(ngpmpc-robot app/robot_main.cpp app/remote_reconstruct.cpp)
+target_link_libraries(ngpmpc-robot PRIVATE ngpmpc_robot ngpmpc_recon_client ngpmpc_common spdlog::spdlog
                                            nlohmann_json::nlohmann_json)
 if(TARGET CLI11::CLI11)
   target_link_libraries(ngpmpc-robot PRIVATE CLI11::CLI11)

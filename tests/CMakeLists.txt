@@ -44,5 +44,43 @@ ngpmpc_add_test(NAME service_test LABELS service SERIAL SOURCES service_test.cpp
   LIBS ngpmpc_recon_client ngpmpc_common ZLIB::ZLIB opencv_core opencv_imgcodecs)
 target_compile_definitions(service_test PRIVATE
   NGPMPC_CLI="$<TARGET_FILE:ngpmpc>"
-  NGPMPC_SERVER="$<TARGET_FILE:ngpmpc-server>")
-add_dependencies(service_test ngpmpc ngpmpc-server)
+  NGPMPC_SERVER="$<TARGET_FILE:ngpmpc-server>"
+  NGPMPC_ROBOT="$<TARGET_FILE:ngpmpc-robot>")
+add_dependencies(service_test ngpmpc ngpmpc-server ngpmpc-robot)
+
+# libFuzzer target for the frame validation path, built with clang (GCC has no libFuzzer) under
+# AddressSanitizer and UndefinedBehaviorSanitizer from the same sources as the server, and run
+# for a bounded time over the committed seed corpus (tests/fuzz/corpus) in both suites.
+find_program(NGPMPC_CLANGXX NAMES clang++ clang++-14)
+set(fuzz_corpus ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/corpus)
+if(NGPMPC_CLANGXX)
+  set(fuzzer ${CMAKE_CURRENT_BINARY_DIR}/fuzz/frame_fuzzer)
+  set(fuzz_sources
+    ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/frame_fuzzer.cpp
+    ${PROJECT_SOURCE_DIR}/server/src/frame_validation.cpp
+    ${PROJECT_SOURCE_DIR}/common/src/camera.cpp
+    ${NGPMPC_PROTO_GEN_DIR}/reconstruction.pb.cc)
+  add_custom_command(
+    OUTPUT ${fuzzer}
+    COMMAND ${CMAKE_COMMAND} -E make_directory ${CMAKE_CURRENT_BINARY_DIR}/fuzz
+    COMMAND ${NGPMPC_CLANGXX} -std=c++20 -g -O1 -fsanitize=fuzzer,address,undefined
+            -fno-sanitize-recover=undefined -Wall -Wextra -Werror
+            -I${PROJECT_SOURCE_DIR}/server/include -I${PROJECT_SOURCE_DIR}/common/include
+            -isystem ${NGPMPC_PROTO_GEN_DIR} -isystem /usr/include/eigen3
+            -isystem /usr/include/opencv4 ${fuzz_sources} -o ${fuzzer}
+            -lprotobuf -lopencv_imgcodecs -lopencv_core -lz -lpthread
+    DEPENDS ${fuzz_sources} ${PROJECT_SOURCE_DIR}/server/include/ngpmpc/server/frame_validation.h
+    COMMENT "clang++ -fsanitize=fuzzer: frame_fuzzer")
+  add_custom_target(frame_fuzzer ALL DEPENDS ${fuzzer})
+  add_test(NAME Fuzz.FrameValidation
+           COMMAND ${CMAKE_COMMAND} -E env ASAN_OPTIONS=detect_leaks=0 UBSAN_OPTIONS=halt_on_error=1
+                   ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/run_fuzzer.sh ${fuzzer}
+                   ${CMAKE_CURRENT_BINARY_DIR}/fuzz_corpus ${fuzz_corpus} 30)
+  set_tests_properties(Fuzz.FrameValidation PROPERTIES LABELS fuzz TIMEOUT 300)
+else()
+  message(WARNING "clang++ not found: the frame-validation fuzz target is not built")
+endif()
+add_executable(frame_fuzz_seeds fuzz/make_seeds.cpp)
+target_link_libraries(frame_fuzz_seeds PRIVATE ngpmpc_proto_messages opencv_core opencv_imgcodecs
+                                               ZLIB::ZLIB)
+ngpmpc_target_defaults(frame_fuzz_seeds)

@@ -563,3 +563,197 @@ TEST_F(ServiceTest, BadInputsGetTheirStatusAndChangeNothing) {
   EXPECT_EQ(client.getScan(scan).state(), rpb::SCAN_OPEN);
   EXPECT_EQ(server.log().find(kToken), std::string::npos) << "the token reached the log";
 }
+
+namespace {
+
+rpb::Job waitForIteration(ReconstructionClient& client, const std::string& job_id,
+                          uint32_t iteration) {
+  rpb::Job j;
+  for (int i = 0; i < 1200; ++i) {
+    j = client.getJob(job_id);
+    if (j.state() == rpb::JOB_RUNNING && j.iteration() >= iteration) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(25));
+  }
+  return j;
+}
+
+}  // namespace
+
+// A job running when the server is killed is run again after the restart (or reported failed
+// with its reason once it has used its attempts); a finished result survives a kill -9.
+TEST_F(ServiceTest, RunningJobAfterCrashIsResumedOrFailedAndResultsSurvive) {
+  const Dataset d = load(renderedScan(24, 160, 120));
+  const fs::path data = freshDataDir("crash");
+  std::string scan, first, second;
+  {
+    Server server(data);
+    ReconstructionClient client(optionsFor(server));
+    client.waitUntilServing(10);
+    scan = client.createScan(d.intrinsics, d.workspace).scan_id();
+    client.upload(scan, d.frames);
+    first = client.startReconstruction(scan, smallJob(100000)).job_id();
+    ASSERT_GE(waitForIteration(client, first, 2).iteration(), 2u);
+    server.kill9();
+  }
+  {
+    // One attempt allowed: the interrupted job is reported failed, with the reason.
+    Server server(data, {"--max-attempts", "1"});
+    ReconstructionClient client(optionsFor(server));
+    client.waitUntilServing(10);
+    const rpb::Job failed = client.getJob(first);
+    EXPECT_EQ(failed.state(), rpb::JOB_FAILED);
+    EXPECT_NE(failed.error().find("the server stopped during each of this job's 1 runs"),
+              std::string::npos)
+        << failed.error();
+    second = client.startReconstruction(scan, smallJob(30)).job_id();
+    ASSERT_GE(waitForIteration(client, second, 2).iteration(), 2u);
+    server.kill9();
+  }
+  std::string esdf_crc;
+  {
+    // Two attempts (the default): the job runs again from the start and succeeds.
+    Server server(data);
+    ReconstructionClient client(optionsFor(server));
+    client.waitUntilServing(10);
+    const rpb::Job requeued = client.getJob(second);
+    EXPECT_TRUE(requeued.state() == rpb::JOB_QUEUED || requeued.state() == rpb::JOB_RUNNING)
+        << rpb::JobState_Name(requeued.state());
+    const rpb::Job done = client.watch(second, 300);
+    ASSERT_EQ(done.state(), rpb::JOB_SUCCEEDED) << done.error();
+    EXPECT_EQ(done.attempts(), 2u);
+    const ngpmpc::DenseGrid grid = client.fetchEsdf(second);
+    esdf_crc = std::to_string(crcOf(std::string(reinterpret_cast<const char*>(grid.values().data()),
+                                                grid.values().size() * 4)));
+    server.kill9();
+  }
+  Server server(data);
+  ReconstructionClient client(optionsFor(server));
+  client.waitUntilServing(10);
+  EXPECT_EQ(client.getJob(second).state(), rpb::JOB_SUCCEEDED);
+  const ngpmpc::DenseGrid grid = client.fetchEsdf(second);  // its checksum holds
+  EXPECT_EQ(std::to_string(crcOf(std::string(reinterpret_cast<const char*>(grid.values().data()),
+                                             grid.values().size() * 4))),
+            esdf_crc);
+  EXPECT_EQ(client.getScan(scan).frame_count(), 24u);
+}
+
+// SIGTERM: health turns NOT_SERVING, new work is refused, the running job gets the grace period
+// and is then queued again; the process exits 0 and the next start runs the job.
+TEST_F(ServiceTest, SigtermShutsDownGracefullyAndRequeuesTheRunningJob) {
+  const Dataset d = load(renderedScan(24, 160, 120));
+  const fs::path data = freshDataDir("sigterm");
+  std::string job;
+  {
+    Server server(data, {"--shutdown-grace", "1"});
+    ReconstructionClient client(optionsFor(server));
+    client.waitUntilServing(10);
+    const std::string scan = client.createScan(d.intrinsics, d.workspace).scan_id();
+    client.upload(scan, d.frames);
+    job = client.startReconstruction(scan, smallJob(100000)).job_id();
+    ASSERT_GE(waitForIteration(client, job, 2).iteration(), 2u);
+    const auto t0 = std::chrono::steady_clock::now();
+    server.process().signal(SIGTERM);
+    EXPECT_EQ(server.process().wait(30), 0) << server.log();
+    const double seconds =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    EXPECT_LT(seconds, 10.0);
+    EXPECT_NE(server.log().find("event=job_interrupted"), std::string::npos);
+    EXPECT_NE(server.log().find("event=shutdown_done"), std::string::npos);
+  }
+  Server server(data);
+  ReconstructionClient client(optionsFor(server));
+  client.waitUntilServing(10);
+  const rpb::Job again = waitForIteration(client, job, 1);
+  EXPECT_EQ(again.state(), rpb::JOB_RUNNING);
+  EXPECT_EQ(again.attempts(), 1u);  // a clean stop does not use up an attempt
+  EXPECT_EQ(client.cancelJob(job).job_id(), job);
+  EXPECT_EQ(client.watch(job, 30).state(), rpb::JOB_CANCELLED);
+}
+
+// TLS with client certificates (mutual TLS) and a bearer token on the same server: the right
+// client gets through; no certificate, an untrusted server CA or plaintext do not.
+TEST_F(ServiceTest, MutualTlsAndTokens) {
+  if (std::system("openssl version > /dev/null 2>&1") != 0) GTEST_SKIP() << "no openssl";
+  const fs::path pki = kOut / "pki";
+  fs::create_directories(pki);
+  const std::string p = pki.string() + "/";
+  const std::string subj = " -subj /CN=";
+  auto ok = [](const std::string& cmd) { return run(cmd) == 0; };
+  ASSERT_TRUE(ok("openssl req -x509 -newkey rsa:2048 -nodes -days 2 -keyout " + p + "ca.key -out " +
+                 p + "ca.pem" + subj + "ngpmpc-test-ca"));
+  ASSERT_TRUE(ok("openssl req -x509 -newkey rsa:2048 -nodes -days 2 -keyout " + p +
+                 "other.key -out " + p + "other.pem" + subj + "other-ca"));
+  std::ofstream(pki / "san.ext") << "subjectAltName=DNS:localhost,IP:127.0.0.1\n";
+  for (const std::string name : {"server", "client"}) {
+    ASSERT_TRUE(ok("openssl req -newkey rsa:2048 -nodes -keyout " + p + name + ".key -out " + p +
+                   name + ".csr" + subj + (name == "server" ? "localhost" : "robot-1")));
+    ASSERT_TRUE(ok("openssl x509 -req -in " + p + name + ".csr -CA " + p + "ca.pem -CAkey " + p +
+                   "ca.key -CAcreateserial -days 2 -extfile " + p + "san.ext -out " + p + name +
+                   ".pem"));
+  }
+  const fs::path token_file = kOut / "tls_tokens";
+  std::ofstream(token_file) << kToken << "\n";
+  Server server(freshDataDir("tls"),
+                {"--tls-cert", p + "server.pem", "--tls-key", p + "server.key", "--tls-client-ca",
+                 p + "ca.pem", "--token-file", token_file.string()});
+  ClientOptions good = optionsFor(server, kToken);
+  good.target = "localhost:" + server.target().substr(server.target().find(':') + 1);
+  good.tls_ca_file = p + "ca.pem";
+  good.tls_cert_file = p + "client.pem";
+  good.tls_key_file = p + "client.key";
+  good.call_timeout_s = 5;
+  ReconstructionClient client(good);
+  client.waitUntilServing(10);
+  EXPECT_TRUE(client.listScans().empty());
+
+  auto refused = [&](ClientOptions o, grpc::StatusCode code) {
+    try {
+      ReconstructionClient(o).listScans();
+      return std::string("accepted");
+    } catch (const RpcError& e) {
+      return e.code() == code ? std::string() : std::string(e.what());
+    }
+  };
+  ClientOptions no_cert = good;
+  no_cert.tls_cert_file.clear();
+  no_cert.tls_key_file.clear();
+  EXPECT_EQ(refused(no_cert, grpc::StatusCode::UNAVAILABLE), "");
+  ClientOptions wrong_ca = good;
+  wrong_ca.tls_ca_file = p + "other.pem";
+  EXPECT_EQ(refused(wrong_ca, grpc::StatusCode::UNAVAILABLE), "");
+  ClientOptions plaintext = optionsFor(server, kToken);
+  plaintext.call_timeout_s = 5;
+  EXPECT_EQ(refused(plaintext, grpc::StatusCode::UNAVAILABLE), "");
+  ClientOptions no_token = good;
+  no_token.token.clear();
+  EXPECT_EQ(refused(no_token, grpc::StatusCode::UNAUTHENTICATED), "");
+  EXPECT_EQ(server.log().find(kToken), std::string::npos);
+}
+
+// `ngpmpc-robot reconstruct`: the command-line client uploads a scan folder, follows the job and
+// writes the ESDF and mesh; an unreachable server is a one-line error and a non-zero exit.
+TEST_F(ServiceTest, RobotReconstructCommandWritesTheResults) {
+  const fs::path transforms = renderedScan(24, 160, 120);
+  Server server(freshDataDir("robot_cli"));
+  const fs::path out = kOut / "robot_cli_out";
+  const std::string cmd = std::string(NGPMPC_ROBOT) + " reconstruct --server " + server.target() +
+                          " --scan " + transforms.string() + " --out " + out.string() +
+                          " --iterations 5 --esdf-voxel 0.03 > " +
+                          (kOut / "robot_cli.log").string() + " 2>&1";
+  ASSERT_EQ(std::system(cmd.c_str()), 0) << readFile(kOut / "robot_cli.log");
+  const ngpmpc::DenseGrid esdf = ngpmpc::readDenseGrid(out / "esdf.esdf");
+  EXPECT_GT(esdf.values().size(), 1000u);
+  EXPECT_EQ(ngpmpc::readEsdfVdb(out / "esdf.vdb").spec().dims, esdf.spec().dims);
+  EXPECT_TRUE(fs::exists(out / "mesh.ply"));
+  EXPECT_NE(readFile(out / "report.json").find("ngpmpc-reconstruction/1"), std::string::npos);
+
+  const std::string unreachable = std::string(NGPMPC_ROBOT) +
+                                  " reconstruct --server 127.0.0.1:1 --retry-s 0.5 --scan " +
+                                  transforms.string() + " --out " + out.string() + " 2>&1";
+  FILE* p = popen(unreachable.c_str(), "r");
+  std::string text;
+  char buf[512];
+  while (fgets(buf, sizeof buf, p)) text += buf;
+  EXPECT_NE(pclose(p), 0);
+  EXPECT_NE(text.find("UNAVAILABLE"), std::string::npos) << text;
+}

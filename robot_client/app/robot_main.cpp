@@ -1,5 +1,6 @@
 // ngpmpc-robot: the robot-side program. `reach` moves the arm to a tool pose over the joint
-// bus with the MPPI controller on an ESDF map.
+// bus with the MPPI controller on an ESDF map; `reconstruct` sends a scan to ngpmpc-server and
+// fetches its ESDF and mesh.
 
 #include <spdlog/spdlog.h>
 
@@ -15,6 +16,7 @@
 #include "ngpmpc/common/number_list.h"
 #include "ngpmpc/robot/bus_reach.h"
 #include "ngpmpc/robot/esdf_map.h"
+#include "remote_reconstruct.h"
 
 namespace {
 
@@ -58,9 +60,11 @@ nlohmann::json toJson(const ngpmpc::robot::BusReachResult& r) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  CLI::App app{"ngpmpc-robot: the robot side of ngpmpc (controller, joint-bus master)"};
+  CLI::App app{
+      "ngpmpc-robot: the robot side of ngpmpc (controller, joint-bus master, server client)"};
   app.require_subcommand(1);
   CLI::App* reach = app.add_subcommand("reach", "move the tool to a pose over the joint bus");
+  const auto run_reconstruct = ngpmpc::robot::addRemoteReconstructCommand(app);
   std::string bus_spec, esdf, goal_text, json_out;
   ngpmpc::robot::BusReachOptions o;
   double safe_z = NAN;
@@ -92,6 +96,7 @@ int main(int argc, char** argv) {
   CLI11_PARSE(app, argc, argv);
   spdlog::set_pattern("%Y-%m-%dT%H:%M:%S.%e %l ngpmpc-robot %v");
   try {
+    if (const int rc = run_reconstruct(); rc >= 0) return rc;
     const std::vector<double> g = ngpmpc::parseNumberList(goal_text, "--goal");
     if (g.size() != 3 && g.size() != 4)
       throw std::invalid_argument("--goal: expected x,y,z or x,y,z,yaw, got " +

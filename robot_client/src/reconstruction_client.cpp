@@ -2,6 +2,7 @@
 
 #include <zlib.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cstring>
 #include <fstream>
@@ -107,22 +108,32 @@ void ReconstructionClient::prepare(grpc::ClientContext& context, double timeout_
 
 void ReconstructionClient::waitUntilServing(double timeout_s) {
   auto health = grpc::health::v1::Health::NewStub(channel_);
-  const auto until =
-      std::chrono::steady_clock::now() + std::chrono::microseconds(int64_t(timeout_s * 1e6));
-  grpc::Status last;
+  using Clock = std::chrono::steady_clock;
+  const auto until = Clock::now() + std::chrono::microseconds(int64_t(timeout_s * 1e6));
+  std::string last = "no answer";
   while (true) {
+    const auto left = std::chrono::duration_cast<std::chrono::microseconds>(until - Clock::now());
     grpc::ClientContext c;
-    c.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(2));
+    c.set_deadline(
+        std::chrono::system_clock::now() +
+        std::clamp(left, std::chrono::microseconds(50000), std::chrono::microseconds(2000000)));
     c.set_wait_for_ready(true);
     grpc::health::v1::HealthCheckRequest request;
     request.set_service("ngpmpc.reconstruction.v1.Reconstruction");
     grpc::health::v1::HealthCheckResponse response;
-    last = health->Check(&c, request, &response);
-    if (last.ok() && response.status() == grpc::health::v1::HealthCheckResponse::SERVING) return;
-    if (std::chrono::steady_clock::now() > until)
-      throw RpcError(
-          "Health.Check",
-          last.ok() ? grpc::Status(grpc::StatusCode::UNAVAILABLE, "server is not SERVING") : last);
+    const grpc::Status status = health->Check(&c, request, &response);
+    if (status.ok() && response.status() == grpc::health::v1::HealthCheckResponse::SERVING) return;
+    last = status.ok()
+               ? "status " +
+                     grpc::health::v1::HealthCheckResponse::ServingStatus_Name(response.status())
+               : RpcError::codeName(status.error_code()) + " " + status.error_message();
+    if (Clock::now() >= until) {
+      char text[64];
+      std::snprintf(text, sizeof text, "%.1f", timeout_s);
+      throw RpcError("Health.Check", grpc::Status(grpc::StatusCode::UNAVAILABLE,
+                                                  options_.target + " not SERVING within " + text +
+                                                      " s (last: " + last + ")"));
+    }
     std::this_thread::sleep_for(std::chrono::milliseconds(50));
   }
 }
