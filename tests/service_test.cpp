@@ -15,6 +15,7 @@
 #include "child_process.h"
 #include "ngpmpc/common/esdf_vdb.h"
 #include "ngpmpc/robot/reconstruction_client.h"
+#include "reflection_probe.grpc.pb.h"
 
 namespace fs = std::filesystem;
 using ngpmpc::robot::ClientOptions;
@@ -313,6 +314,24 @@ TEST_F(ServiceTest, ConcurrentUploadsWhileTrainingAndCancellation) {
           << "client " << c << " frame " << f.frame_index();
   }
 
+  // A client's deadline ends its own watch, not the job.
+  const auto w0 = std::chrono::steady_clock::now();
+  try {
+    client.watch(job.job_id(), 1.0);
+    ADD_FAILURE() << "the watch outlived its deadline";
+  } catch (const RpcError& e) {
+    EXPECT_EQ(e.code(), grpc::StatusCode::DEADLINE_EXCEEDED) << e.what();
+  }
+  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - w0).count(), 3.0);
+  EXPECT_EQ(client.getJob(job.job_id()).state(), rpb::JOB_RUNNING);
+  // A scan with an active job cannot be deleted.
+  try {
+    client.deleteScan(train_scan);
+    ADD_FAILURE() << "deleted a scan under a running job";
+  } catch (const RpcError& e) {
+    EXPECT_EQ(e.code(), grpc::StatusCode::FAILED_PRECONDITION) << e.what();
+  }
+
   // Cancel the queued jobs (at once) and the running one (within a training step).
   EXPECT_EQ(client.cancelJob(second.job_id()).state(), rpb::JOB_CANCELLED);
   EXPECT_EQ(client.getJob(third.job_id()).queue_position(), 0u);
@@ -332,6 +351,16 @@ TEST_F(ServiceTest, ConcurrentUploadsWhileTrainingAndCancellation) {
     ADD_FAILURE() << "cancelling an ended job succeeded";
   } catch (const RpcError& e) {
     EXPECT_EQ(e.code(), grpc::StatusCode::FAILED_PRECONDITION);
+  }
+  // Once no job is active the scan, its frames and its jobs go.
+  client.deleteScan(train_scan);
+  for (const rpb::Scan& s : client.listScans()) EXPECT_NE(s.scan_id(), train_scan);
+  EXPECT_FALSE(fs::exists(kOut / "data_concurrent" / "scans" / train_scan));
+  try {
+    client.getJob(job.job_id());
+    ADD_FAILURE() << "the deleted scan's job is still there";
+  } catch (const RpcError& e) {
+    EXPECT_EQ(e.code(), grpc::StatusCode::NOT_FOUND);
   }
 }
 
@@ -756,4 +785,35 @@ TEST_F(ServiceTest, RobotReconstructCommandWritesTheResults) {
   while (fgets(buf, sizeof buf, p)) text += buf;
   EXPECT_NE(pclose(p), 0);
   EXPECT_NE(text.find("UNAVAILABLE"), std::string::npos) << text;
+}
+
+// Health answers without a token; reflection lists the services only when enabled.
+TEST_F(ServiceTest, HealthAndReflection) {
+  auto services = [](const Server& s) {
+    auto stub = grpc::reflection::v1alpha::ServerReflection::NewStub(
+        grpc::CreateChannel(s.target(), grpc::InsecureChannelCredentials()));
+    grpc::ClientContext c;
+    c.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+    auto stream = stub->ServerReflectionInfo(&c);
+    grpc::reflection::v1alpha::ServerReflectionRequest request;
+    request.set_list_services("");
+    stream->Write(request);
+    stream->WritesDone();
+    std::string names;
+    grpc::reflection::v1alpha::ServerReflectionResponse response;
+    while (stream->Read(&response))
+      for (const auto& service : response.list_services_response().service())
+        names += service.name() + " ";
+    const grpc::Status status = stream->Finish();
+    return status.ok() ? names : "error " + RpcError::codeName(status.error_code());
+  };
+  const fs::path token_file = kOut / "health_tokens";
+  std::ofstream(token_file) << kToken << "\n";
+  Server with(freshDataDir("reflection_on"), {"--reflection", "--token-file", token_file.string()});
+  ReconstructionClient(optionsFor(with)).waitUntilServing(10);  // no token needed for health
+  const std::string names = services(with);
+  EXPECT_NE(names.find("ngpmpc.reconstruction.v1.Reconstruction"), std::string::npos) << names;
+  EXPECT_NE(names.find("grpc.health.v1.Health"), std::string::npos) << names;
+  Server without(freshDataDir("reflection_off"));
+  EXPECT_EQ(services(without), "error UNIMPLEMENTED");
 }

@@ -2,6 +2,8 @@
 
 #include <grpcpp/ext/proto_server_reflection_plugin.h>
 #include <grpcpp/health_check_service_interface.h>
+#include <grpcpp/impl/server_builder_option.h>
+#include <grpcpp/impl/server_builder_plugin.h>
 
 #include <spdlog/spdlog.h>
 #include <bit>
@@ -346,6 +348,19 @@ class ReconstructionServer::Service final : public pb::Reconstruction::Service {
 };
 
 namespace {
+
+// Linking gRPC's reflection library registers its plugin for every server; without --reflection
+// this option takes it out of the builder's plugins again.
+class WithoutReflection final : public grpc::ServerBuilderOption {
+ public:
+  void UpdateArguments(grpc::ChannelArguments*) override {}
+  void UpdatePlugins(std::vector<std::unique_ptr<grpc::ServerBuilderPlugin>>* plugins) override {
+    std::erase_if(*plugins, [](const std::unique_ptr<grpc::ServerBuilderPlugin>& p) {
+      return p->name().find("reflection") != std::string::npos;
+    });
+  }
+};
+
 std::string readPem(const std::string& path, const char* what) {
   std::ifstream in(path);
   if (!in) throw std::runtime_error(std::string(what) + ": cannot read " + path);
@@ -383,6 +398,7 @@ ReconstructionServer::ReconstructionServer(const ServerConfig& config) : config_
   grpc::EnableDefaultHealthCheckService(true);
   if (config_.reflection) grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   grpc::ServerBuilder builder;
+  if (!config_.reflection) builder.SetOption(std::make_unique<WithoutReflection>());
   builder.AddListeningPort(config_.listen, credentials, &port_);
   builder.RegisterService(service_.get());
   builder.SetMaxReceiveMessageSize(config_.max_message_bytes);
