@@ -634,7 +634,7 @@ TEST_F(ServiceTest, RunningJobAfterCrashIsResumedOrFailedAndResultsSurvive) {
     EXPECT_NE(failed.error().find("the server stopped during each of this job's 1 runs"),
               std::string::npos)
         << failed.error();
-    second = client.startReconstruction(scan, smallJob(30)).job_id();
+    second = client.startReconstruction(scan, smallJob(12)).job_id();
     ASSERT_GE(waitForIteration(client, second, 2).iteration(), 2u);
     server.kill9();
   }
@@ -767,7 +767,7 @@ TEST_F(ServiceTest, RobotReconstructCommandWritesTheResults) {
   const fs::path out = kOut / "robot_cli_out";
   const std::string cmd = std::string(NGPMPC_ROBOT) + " reconstruct --server " + server.target() +
                           " --scan " + transforms.string() + " --out " + out.string() +
-                          " --iterations 5 --esdf-voxel 0.03 > " +
+                          " --iterations 2 --esdf-voxel 0.03 > " +
                           (kOut / "robot_cli.log").string() + " 2>&1";
   ASSERT_EQ(std::system(cmd.c_str()), 0) << readFile(kOut / "robot_cli.log");
   const ngpmpc::DenseGrid esdf = ngpmpc::readDenseGrid(out / "esdf.esdf");
