@@ -817,3 +817,29 @@ TEST_F(ServiceTest, HealthAndReflection) {
   Server without(freshDataDir("reflection_off"));
   EXPECT_EQ(services(without), "error UNIMPLEMENTED");
 }
+
+// Settings from a config file: a frames-per-scan limit of 2 refuses the third frame, names the
+// limit, and keeps the two stored.
+TEST_F(ServiceTest, ConfigFileLimits) {
+  const Dataset d = load(renderedScan(24, 160, 120));
+  const fs::path config = kOut / "server.toml";
+  std::ofstream(config) << "# ngpmpc-server settings\nmax-frames-per-scan = 2\nworkers = 1\n";
+  Server server(freshDataDir("config"), {"--config", config.string()});
+  ReconstructionClient client(optionsFor(server));
+  client.waitUntilServing(10);
+  const std::string scan = client.createScan(d.intrinsics, d.workspace).scan_id();
+  try {
+    client.upload(scan, std::vector<UploadFrame>(d.frames.begin(), d.frames.begin() + 3));
+    ADD_FAILURE() << "the third frame was accepted";
+  } catch (const RpcError& e) {
+    EXPECT_EQ(e.code(), grpc::StatusCode::RESOURCE_EXHAUSTED);
+    EXPECT_NE(e.serverMessage().find("the limit is 2"), std::string::npos) << e.what();
+  }
+  EXPECT_EQ(client.getScan(scan).frame_count(), 2u);
+  try {
+    client.createScan(d.intrinsics, d.workspace, "base", "", 3);
+    ADD_FAILURE() << "a scan announcing 3 frames was accepted";
+  } catch (const RpcError& e) {
+    EXPECT_EQ(e.code(), grpc::StatusCode::RESOURCE_EXHAUSTED) << e.what();
+  }
+}
