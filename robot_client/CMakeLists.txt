@@ -4,6 +4,7 @@ find_package(yaml-cpp REQUIRED)
 add_library(ngpmpc_robot STATIC
   src/bus_reach.cpp
   src/camera/v4l2_camera.cpp
+  src/camera/playback_camera.cpp
   src/joint_bus_master.cpp
   src/periodic_loop.cpp
   src/esdf_map.cpp
@@ -29,6 +30,12 @@ target_link_libraries(ngpmpc_recon_client PUBLIC ngpmpc_common ngpmpc_proto gRPC
                                           PRIVATE ZLIB::ZLIB)
 ngpmpc_target_defaults(ngpmpc_recon_client)
 
+# The wrist scan over the joint bus, streaming to the server.
+add_library(ngpmpc_scan STATIC src/scan_session.cpp)
+target_link_libraries(ngpmpc_scan PUBLIC ngpmpc_robot ngpmpc_recon_client
+                                  PRIVATE opencv_imgcodecs opencv_imgproc)
+ngpmpc_target_defaults(ngpmpc_scan)
+
 if(NGPMPC_BUILD_TESTS)
   ngpmpc_add_test(NAME robot_test LABELS unit
     SOURCES test/robot_model_test.cpp test/esdf_map_test.cpp test/mppi_test.cpp
@@ -37,8 +44,10 @@ if(NGPMPC_BUILD_TESTS)
   target_compile_definitions(robot_test PRIVATE NGPMPC_ROBOTS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/robots")
 endif()
 
-add_executable(ngpmpc-robot app/robot_main.cpp app/remote_reconstruct.cpp)
-target_link_libraries(ngpmpc-robot PRIVATE ngpmpc_robot ngpmpc_recon_client ngpmpc_common spdlog::spdlog
+add_executable(ngpmpc-robot app/robot_main.cpp app/remote_reconstruct.cpp app/scan_command.cpp)
+# ngpmpc_sim: the simulated wrist camera (--camera sim:SCENE), the stand-in for a real one.
+target_link_libraries(ngpmpc-robot PRIVATE ngpmpc_robot ngpmpc_scan ngpmpc_recon_client ngpmpc_sim
+                                           ngpmpc_common spdlog::spdlog
                                            nlohmann_json::nlohmann_json)
 if(TARGET CLI11::CLI11)
   target_link_libraries(ngpmpc-robot PRIVATE CLI11::CLI11)

@@ -14,30 +14,69 @@
 
 namespace ngpmpc::robot {
 
-namespace {
-std::string readToken(const std::string& path) {
-  std::ifstream in(path);
-  std::string token;
-  if (!in || !std::getline(in, token) || token.empty())
-    throw std::runtime_error("--token-file: no token in " + path);
-  while (!token.empty() && (token.back() == '\r' || token.back() == ' ')) token.pop_back();
-  return token;
+void ServerArgs::add(CLI::App* cmd) {
+  cmd->add_option("--server", client.target, "host:port of ngpmpc-server")->capture_default_str();
+  cmd->add_option("--token-file", token_file, "file whose first line is the bearer token");
+  cmd->add_option("--tls-ca", client.tls_ca_file, "CA of the server's certificate (TLS)");
+  cmd->add_option("--tls-cert", client.tls_cert_file, "client certificate (mutual TLS)");
+  cmd->add_option("--tls-key", client.tls_key_file, "client key (mutual TLS)");
 }
-}  // namespace
+
+ClientOptions ServerArgs::resolve() const {
+  ClientOptions o = client;
+  if (!token_file.empty()) {
+    std::ifstream in(token_file);
+    std::string token;
+    if (!in || !std::getline(in, token) || token.empty())
+      throw std::runtime_error("--token-file: no token in " + token_file);
+    while (!token.empty() && (token.back() == '\r' || token.back() == ' ')) token.pop_back();
+    o.token = token;
+  }
+  return o;
+}
+
+rpb::Job reconstructOnServer(ReconstructionClient& client, const std::string& scan_id,
+                             const rpb::JobOptions& options, double timeout_s,
+                             const std::filesystem::path& out) {
+  const rpb::Job job = client.startReconstruction(scan_id, options);
+  spdlog::info("job={} queued at position {}", job.job_id(), job.queue_position());
+  uint32_t last_logged = 0;
+  const rpb::Job done = client.watch(
+      job.job_id(), timeout_s,
+      [&](const rpb::Job& j) {
+        if (j.iteration() >= last_logged + 100 || j.stage() == rpb::STAGE_EXTRACTING) {
+          last_logged = j.iteration();
+          spdlog::info("job={} stage={} iteration={}/{} loss={:.5f} psnr_db={:.2f} eta_s={:.0f}",
+                       j.job_id(), rpb::JobStage_Name(j.stage()), j.iteration(),
+                       j.iterations_total(), j.loss(), j.psnr_db(), j.eta_s());
+        }
+      },
+      1.0);
+  if (done.state() != rpb::JOB_SUCCEEDED)
+    throw std::runtime_error("job " + done.job_id() + " ended " + rpb::JobState_Name(done.state()) +
+                             ": " + done.error());
+  std::filesystem::create_directories(out);
+  writeDenseGrid(out / "esdf.esdf", client.fetchEsdf(done.job_id()));
+  std::ofstream(out / "esdf.vdb", std::ios::binary) << client.fetchEsdfVdb(done.job_id());
+  std::ofstream(out / "mesh.ply", std::ios::binary) << client.fetchMesh(done.job_id());
+  std::ofstream(out / "report.json") << done.summary().report_json() << "\n";
+  spdlog::info("job={} succeeded in {:.1f} s: esdf.esdf, esdf.vdb, mesh.ply -> {}", done.job_id(),
+               done.summary().total_s(), out.string());
+  return done;
+}
 
 std::function<int()> addRemoteReconstructCommand(CLI::App& app) {
   CLI::App* cmd = app.add_subcommand(
       "reconstruct", "upload a scan folder to ngpmpc-server, reconstruct, fetch ESDF and mesh");
   struct Args {
-    ClientOptions client;
-    std::string scan, out, token_file, resume_scan;
+    ServerArgs server;
+    std::string scan, out, resume_scan;
     uint32_t iterations = 0;
     double esdf_voxel = 0, retry_s = 120, timeout_s = 7200;
     std::string unobserved = "occupied";
   };
   auto a = std::make_shared<Args>();
-  cmd->add_option("--server", a->client.target, "host:port of ngpmpc-server")
-      ->capture_default_str();
+  a->server.add(cmd);
   cmd->add_option("--scan", a->scan, "DIR/transforms.json")->required()->check(CLI::ExistingFile);
   cmd->add_option("--out", a->out, "folder for esdf.esdf, esdf.vdb, mesh.ply, job.json")
       ->required();
@@ -48,18 +87,14 @@ std::function<int()> addRemoteReconstructCommand(CLI::App& app) {
   cmd->add_option("--unobserved", a->unobserved, "occupied | free")
       ->check(CLI::IsMember({"occupied", "free"}))
       ->capture_default_str();
-  cmd->add_option("--token-file", a->token_file, "file whose first line is the bearer token");
-  cmd->add_option("--tls-ca", a->client.tls_ca_file, "CA of the server's certificate (TLS)");
-  cmd->add_option("--tls-cert", a->client.tls_cert_file, "client certificate (mutual TLS)");
-  cmd->add_option("--tls-key", a->client.tls_key_file, "client key (mutual TLS)");
   cmd->add_option("--retry-s", a->retry_s, "keep retrying an unreachable server this long")
       ->capture_default_str();
   cmd->add_option("--timeout-s", a->timeout_s, "give up on the job after this long")
       ->capture_default_str();
   return [cmd, a]() -> int {
     if (!cmd->parsed()) return -1;
-    if (!a->token_file.empty()) a->client.token = readToken(a->token_file);
-    ReconstructionClient client(a->client);
+    const ClientOptions options = a->server.resolve();
+    ReconstructionClient client(options);
     client.waitUntilServing(a->retry_s);
     CameraIntrinsics k;
     Eigen::AlignedBox3d workspace;
@@ -69,7 +104,7 @@ std::function<int()> addRemoteReconstructCommand(CLI::App& app) {
         a->resume_scan.empty()
             ? client.createScan(k, workspace, "base", a->scan, uint32_t(frames.size())).scan_id()
             : a->resume_scan;
-    spdlog::info("scan={} frames={} server={}", scan_id, frames.size(), a->client.target);
+    spdlog::info("scan={} frames={} server={}", scan_id, frames.size(), options.target);
     size_t acked = 0;
     const UploadProgress up = client.uploadWithRetry(scan_id, frames, a->retry_s, [&](auto&) {
       if (++acked % 25 == 0) spdlog::info("uploaded {}/{}", acked, frames.size());
@@ -80,31 +115,7 @@ std::function<int()> addRemoteReconstructCommand(CLI::App& app) {
     o.set_iterations(a->iterations);
     o.set_esdf_voxel_m(a->esdf_voxel);
     o.set_unobserved(a->unobserved == "free" ? rpb::UNOBSERVED_FREE : rpb::UNOBSERVED_OCCUPIED);
-    const rpb::Job job = client.startReconstruction(scan_id, o);
-    spdlog::info("job={} queued at position {}", job.job_id(), job.queue_position());
-    uint32_t last_logged = 0;
-    const rpb::Job done = client.watch(
-        job.job_id(), a->timeout_s,
-        [&](const rpb::Job& j) {
-          if (j.iteration() >= last_logged + 100 || j.stage() == rpb::STAGE_EXTRACTING) {
-            last_logged = j.iteration();
-            spdlog::info("job={} stage={} iteration={}/{} loss={:.5f} psnr_db={:.2f} eta_s={:.0f}",
-                         j.job_id(), rpb::JobStage_Name(j.stage()), j.iteration(),
-                         j.iterations_total(), j.loss(), j.psnr_db(), j.eta_s());
-          }
-        },
-        1.0);
-    if (done.state() != rpb::JOB_SUCCEEDED)
-      throw std::runtime_error("job " + done.job_id() + " ended " +
-                               rpb::JobState_Name(done.state()) + ": " + done.error());
-    std::filesystem::create_directories(a->out);
-    const std::filesystem::path out(a->out);
-    writeDenseGrid(out / "esdf.esdf", client.fetchEsdf(done.job_id()));
-    std::ofstream(out / "esdf.vdb", std::ios::binary) << client.fetchEsdfVdb(done.job_id());
-    std::ofstream(out / "mesh.ply", std::ios::binary) << client.fetchMesh(done.job_id());
-    std::ofstream(out / "report.json") << done.summary().report_json() << "\n";
-    spdlog::info("job={} succeeded in {:.1f} s: esdf.esdf, esdf.vdb, mesh.ply -> {}", done.job_id(),
-                 done.summary().total_s(), a->out);
+    reconstructOnServer(client, scan_id, o, a->timeout_s, a->out);
     return 0;
   };
 }

@@ -1,8 +1,33 @@
 #pragma once
+// The subcommands of ngpmpc-robot that talk to the reconstruction server.
+
 #include <CLI/CLI.hpp>
+#include <filesystem>
 #include <functional>
+#include <string>
+
+#include "ngpmpc/robot/reconstruction_client.h"
 
 namespace ngpmpc::robot {
+
+/// --server, --token-file and the TLS files, shared by every subcommand that uses the server.
+struct ServerArgs {
+  ClientOptions client;
+  std::string token_file;
+  void add(CLI::App* cmd);
+  /// The client options with the token read from its file.
+  ClientOptions resolve() const;
+};
+
+/// Starts a job on a scan, follows it to its end (logging progress) and writes esdf.esdf,
+/// esdf.vdb, mesh.ply and report.json to `out`; throws when the job does not succeed.
+rpb::Job reconstructOnServer(ReconstructionClient& client, const std::string& scan_id,
+                             const rpb::JobOptions& options, double timeout_s,
+                             const std::filesystem::path& out);
+
 /// Adds `reconstruct`; the returned runner returns -1 when that subcommand was not chosen.
 std::function<int()> addRemoteReconstructCommand(CLI::App& app);
+/// Adds `scan` and `run`; the runner returns -1 when neither was chosen.
+std::function<int()> addScanCommands(CLI::App& app);
+
 }  // namespace ngpmpc::robot

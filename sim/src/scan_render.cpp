@@ -34,8 +34,9 @@ std::string frameName(int n, const char* ext) {
   return buf;
 }
 
-// Sensor effects of the realistic profile, in linear light before encoding.
-cv::Mat degrade(const cv::Mat& rgb_linear, uint64_t seed) {
+}  // namespace
+
+cv::Mat sensorEffects(const cv::Mat& rgb_linear, uint64_t seed) {
   std::mt19937_64 rng(seed);
   std::normal_distribution<double> n01;
   std::uniform_real_distribution<double> u01;
@@ -58,8 +59,6 @@ cv::Mat degrade(const cv::Mat& rgb_linear, uint64_t seed) {
   }
   return img;
 }
-
-}  // namespace
 
 cv::Mat linearToSrgb8(const cv::Mat& rgb) {
   cv::Mat out(rgb.rows, rgb.cols, CV_8UC3);
@@ -137,7 +136,7 @@ ScanRenderSummary renderScan(const Scene& scene, const ScanRenderOptions& o,
     ScanFrame frame;
     frame.file_path = "images/" + frameName(int(n), realistic ? "jpg" : "png");
     if (realistic) {
-      const cv::Mat img = linearToSrgb8(degrade(view.rgb, o.seed * 7919u + n));
+      const cv::Mat img = linearToSrgb8(sensorEffects(view.rgb, o.seed * 7919u + n));
       if (!cv::imwrite((out_dir / frame.file_path).string(), img,
                        {cv::IMWRITE_JPEG_QUALITY, o.jpeg_quality}))
         throw std::runtime_error((out_dir / frame.file_path).string() + ": cannot write image");

@@ -50,6 +50,9 @@ struct ScanRenderSummary {
 ScanRenderSummary renderScan(const Scene& scene, const ScanRenderOptions& options,
                              const std::filesystem::path& out_dir, Progress* progress = nullptr);
 
+/// The realistic profile's sensor effects on a linear image (auto-exposure wander, slight blur,
+/// shot and read noise), reproducible from the seed.
+cv::Mat sensorEffects(const cv::Mat& rgb_linear, uint64_t seed);
 /// Linear [0, 1] RGB float image to 8-bit sRGB in OpenCV's BGR order.
 cv::Mat linearToSrgb8(const cv::Mat& rgb_linear);
 
