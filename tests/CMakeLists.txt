@@ -96,3 +96,17 @@ add_executable(frame_fuzz_seeds fuzz/make_seeds.cpp)
 target_link_libraries(frame_fuzz_seeds PRIVATE ngpmpc_proto_messages opencv_core opencv_imgcodecs
                                                ZLIB::ZLIB)
 ngpmpc_target_defaults(frame_fuzz_seeds)
+
+# The wrist scan with ngpmpc-bridge, ngpmpc-server and ngpmpc-robot as separate processes.
+ngpmpc_add_test(NAME scan_test LABELS hil SERIAL SOURCES scan_test.cpp
+  LIBS ngpmpc_recon_client nlohmann_json::nlohmann_json)
+target_compile_definitions(scan_test PRIVATE
+  NGPMPC_SERVER="$<TARGET_FILE:ngpmpc-server>"
+  NGPMPC_BRIDGE="$<TARGET_FILE:ngpmpc-bridge>"
+  NGPMPC_ROBOT="$<TARGET_FILE:ngpmpc-robot>")
+add_dependencies(scan_test ngpmpc-server ngpmpc-bridge ngpmpc-robot)
+if(NGPMPC_SANITIZE)
+  target_compile_definitions(scan_test PRIVATE NGPMPC_HIL_PARTICLES=100)
+else()
+  target_compile_definitions(scan_test PRIVATE NGPMPC_HIL_PARTICLES=500)
+endif()

@@ -34,6 +34,7 @@ struct ScanArgs {
   double table_top = NAN;
   int views = 0;
   int reach_steps = 150;
+  int particles = MppiOptions{}.particles;
   uint64_t seed = 1;
   double retry_s = 300;
   // run
@@ -58,6 +59,9 @@ void addScanOptions(CLI::App* cmd, ScanArgs& a) {
   cmd->add_option("--intrinsics", a.intrinsics_text, "v4l2: fx,fy,cx,cy in pixels");
   cmd->add_option("--reach-steps", a.reach_steps, "control steps per move between views")
       ->check(CLI::Range(20, 5000))
+      ->capture_default_str();
+  cmd->add_option("--particles", a.particles, "MPPI rollouts per step")
+      ->check(CLI::Range(8, 100000))
       ->capture_default_str();
   cmd->add_option("--retry-s", a.retry_s, "keep retrying an unreachable server this long")
       ->capture_default_str();
@@ -192,6 +196,7 @@ ScanOutcome scan(const ScanArgs& a, ReconstructionClient& client, const RobotMod
   ScanSessionOptions so;
   so.T_tcp_camera = po.T_tcp_camera;
   so.reach_steps = a.reach_steps;
+  so.mppi.particles = a.particles;
   so.upload_retry_s = a.retry_s;
   so.seed = a.seed;
   const ScanSessionResult r = runScanSession(
@@ -275,9 +280,11 @@ std::function<int()> addScanCommands(CLI::App& app) {
         ro.steps = a->goal_steps;
         ro.safe_z_m = map.topZ() + 0.12;
         ro.seed = a->seed;
+        MppiOptions mppi;
+        mppi.particles = a->particles;
         const BusReachResult r = runBusReach(
-            *bus, model, map, MppiOptions{},
-            gripperDownPose({g[0], g[1], g[2]}, g.size() == 4 ? g[3] : 0.0), ro, g_stop);
+            *bus, model, map, mppi, gripperDownPose({g[0], g[1], g[2]}, g.size() == 4 ? g[3] : 0.0),
+            ro, g_stop);
         spdlog::info("goal {}: completed={} goal_error_cm={:.3f}", text, r.completed,
                      100 * r.goal_error_m);
         reaches.push_back(
