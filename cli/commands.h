@@ -17,5 +17,6 @@ Runner addDemoCommand(CLI::App& app);
 Runner addFitSpheresCommand(CLI::App& app);
 Runner addEvalControlCommand(CLI::App& app);
 Runner addReconstructCommand(CLI::App& app);
+Runner addBoardViewsCommand(CLI::App& app);
 
 }  // namespace ngpmpc::cli

@@ -1,34 +1,157 @@
-// `ngpmpc demo`: the main job on a bundled scene, with no hardware. For now it runs the
-// world half of the system: render a realistic wrist scan, compute the exact ground-truth ESDF,
-// score a coarse 2 cm ESDF against it (the kind of map a voxel method would hand a controller),
-// and write the pictures.
+// `ngpmpc demo`: the whole system end to end on a bundled scene, with no hardware. It starts
+// ngpmpc-server, ngpmpc-bridge (the simulated arm on a mock CAN bus) and `ngpmpc-robot run` as
+// separate processes on loopback: the robot scans the table with the simulated wrist camera and
+// streams the frames to the server, the server trains the NGP field and extracts the ESDF, the
+// robot downloads it and reaches goals over the bus. The demo then scores the ESDF against the
+// exact ground truth (Table I), runs the Table II protocol on it, prints one summary table and
+// writes the pictures. Every process it started is stopped, also on Ctrl-C or failure.
 
+#include <fcntl.h>
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cmath>
+#include <csignal>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <random>
+#include <thread>
 
 #include "commands.h"
 #include "ngpmpc/common/esdf_vdb.h"
 #include "ngpmpc/common/progress.h"
-#include "ngpmpc/common/transforms_json.h"
 #include "ngpmpc/sim/control_eval.h"
 #include "ngpmpc/sim/ground_truth.h"
 #include "ngpmpc/sim/metrics.h"
 #include "ngpmpc/sim/plots.h"
-#include "ngpmpc/sim/scan_render.h"
 
 namespace ngpmpc::cli {
 namespace {
 
-// A contact sheet of the first views, so a person sees what the camera saw.
-void writeContactSheet(const std::filesystem::path& scan, const std::filesystem::path& png) {
-  const ScanDataset d = readTransformsJson(scan / "transforms.json");
+namespace fs = std::filesystem;
+using Clock = std::chrono::steady_clock;
+
+volatile std::sig_atomic_t g_interrupted = 0;
+void onInterrupt(int) { g_interrupted = 1; }
+
+// The programs sit beside this one once installed, and in their build folders before that.
+fs::path program(const char* name, const char* build_path) {
+  std::error_code ec;
+  const fs::path self = fs::read_symlink("/proc/self/exe", ec);
+  if (!ec && fs::exists(self.parent_path() / name)) return self.parent_path() / name;
+  if (fs::exists(build_path)) return build_path;
+  throw std::runtime_error(std::string(name) + ": not found beside " + self.string() + " nor at " +
+                           build_path);
+}
+
+// A started program, output to a log file; stopped (SIGTERM, then SIGKILL) when destroyed.
+class Process {
+ public:
+  Process(const std::string& label, const std::vector<std::string>& argv, const fs::path& log)
+      : label_(label), log_(log) {
+    pid_ = fork();
+    if (pid_ < 0) throw std::runtime_error(label + ": fork failed");
+    if (pid_ == 0) {
+      setpgid(0, 0);  // its own group: Ctrl-C reaches the demo, which stops it in order
+      const int fd = ::open(log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+      if (fd >= 0) {
+        dup2(fd, 1);
+        dup2(fd, 2);
+      }
+      std::vector<char*> args;
+      for (const std::string& a : argv) args.push_back(const_cast<char*>(a.c_str()));
+      args.push_back(nullptr);
+      execv(args[0], args.data());
+      _exit(127);
+    }
+  }
+  ~Process() { stop(10); }
+  Process(const Process&) = delete;
+  Process& operator=(const Process&) = delete;
+
+  /// Exit status once it has ended, -1 while it runs.
+  int poll() {
+    if (status_ >= 0 || pid_ <= 0) return status_;
+    int st = 0;
+    if (waitpid(pid_, &st, WNOHANG) == pid_)
+      status_ = WIFEXITED(st) ? WEXITSTATUS(st) : 128 + WTERMSIG(st);
+    return status_;
+  }
+  void stop(double grace_s) {
+    if (pid_ <= 0 || poll() >= 0) return;
+    ::kill(pid_, SIGTERM);
+    const auto until = Clock::now() + std::chrono::duration<double>(grace_s);
+    while (poll() < 0 && Clock::now() < until)
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    if (poll() < 0) {
+      ::kill(pid_, SIGKILL);
+      waitpid(pid_, nullptr, 0);
+      status_ = 137;
+    }
+  }
+  const std::string& label() const { return label_; }
+  const fs::path& log() const { return log_; }
+
+ private:
+  std::string label_;
+  fs::path log_;
+  pid_t pid_ = -1;
+  int status_ = -1;
+};
+
+// Prints the new lines of a log, prefixed, as they appear.
+class LogFollower {
+ public:
+  LogFollower(fs::path path, std::string prefix)
+      : path_(std::move(path)), prefix_(std::move(prefix)) {}
+  void poll() {
+    std::ifstream in(path_);
+    if (!in) return;
+    in.seekg(std::streamoff(offset_));
+    std::string line;
+    while (std::getline(in, line)) {
+      if (in.eof()) break;  // a partial line: read it next time
+      offset_ += line.size() + 1;
+      // Drop the timestamp and level of the robot's log lines.
+      const size_t at = line.find(" ngpmpc-robot ");
+      std::printf("  %s| %s\n", prefix_.c_str(),
+                  (at == std::string::npos ? line : line.substr(at + 14)).c_str());
+    }
+    std::fflush(stdout);
+  }
+
+ private:
+  fs::path path_;
+  std::string prefix_;
+  size_t offset_ = 0;
+};
+
+std::string tail(const fs::path& log, size_t lines) {
+  std::ifstream in(log);
+  std::vector<std::string> all;
+  std::string line;
+  while (std::getline(in, line)) all.push_back(line);
+  std::string out;
+  for (size_t i = all.size() > lines ? all.size() - lines : 0; i < all.size(); ++i)
+    out += "    " + all[i] + "\n";
+  return out;
+}
+
+// A contact sheet of the first frames the server stored, so a person sees what the camera saw.
+void writeContactSheet(const fs::path& frames_dir, const fs::path& png) {
+  std::vector<fs::path> files;
+  if (fs::is_directory(frames_dir))
+    for (const auto& e : fs::directory_iterator(frames_dir)) files.push_back(e.path());
+  std::sort(files.begin(), files.end());
   std::vector<cv::Mat> rows, row;
-  for (size_t n = 0; n < std::min<size_t>(12, d.frames.size()); ++n) {
-    cv::Mat img = cv::imread((scan / d.frames[n].file_path).string());
-    if (img.empty()) throw std::runtime_error(d.frames[n].file_path + ": cannot read");
+  for (size_t n = 0; n < std::min<size_t>(12, files.size()); ++n) {
+    cv::Mat img = cv::imread(files[n].string());
+    if (img.empty()) continue;
     cv::resize(img, img, cv::Size(320, 240));
     row.push_back(img);
     if (row.size() == 4) {
@@ -41,7 +164,7 @@ void writeContactSheet(const std::filesystem::path& scan, const std::filesystem:
   if (rows.empty()) return;
   cv::Mat sheet;
   cv::vconcat(rows, sheet);
-  if (!cv::imwrite(png.string(), sheet)) throw std::runtime_error(png.string() + ": cannot write");
+  cv::imwrite(png.string(), sheet);
 }
 
 }  // namespace
@@ -51,100 +174,203 @@ Runner addDemoCommand(CLI::App& app) {
   struct Args {
     std::string scene = std::string(NGPMPC_SOURCE_DIR) + "/sim/scenes/tabletop-1.json";
     std::string out = "out/demo";
-    int views = 120;
-    int reaches = 3;
-    double coarse_voxel_m = 0.02;
+    int views = 0;  // all the planner keeps
+    std::string size = "640x480";
+    int iterations = 1000;
+    int samples_per_batch = 0;
+    int goals = 3;
+    int pairs = 20;
+    uint64_t seed = 1;
   };
   auto a = std::make_shared<Args>();
   cmd->add_option("--scene", a->scene, "scene file")->check(CLI::ExistingFile);
-  cmd->add_option("--out", a->out, "output folder");
-  cmd->add_option("--views", a->views, "views in the scan")->check(CLI::Range(1, 10000));
-  cmd->add_option("--reaches", a->reaches, "arm reaches on the coarse map (Table II), 0 for none")
-      ->check(CLI::Range(0, 100));
-  cmd->add_option("--coarse-voxel", a->coarse_voxel_m, "voxel of the coarse map that is scored (m)")
-      ->check(CLI::Range(0.002, 0.1));
+  cmd->add_option("--out", a->out, "output folder")->capture_default_str();
+  cmd->add_option("--views", a->views, "scan views to use (0: every planned one)")
+      ->check(CLI::Range(0, 1000));
+  cmd->add_option("--size", a->size, "wrist camera image size WxH")->capture_default_str();
+  cmd->add_option("--iterations", a->iterations, "NGP training steps on the server")
+      ->check(CLI::Range(1, 1000000))
+      ->capture_default_str();
+  cmd->add_option("--goals", a->goals, "goals the robot reaches over the bus")
+      ->check(CLI::Range(0, 20))
+      ->capture_default_str();
+  cmd->add_option("--pairs", a->pairs, "start-goal pairs of the Table II protocol (0: none)")
+      ->check(CLI::Range(0, 200))
+      ->capture_default_str();
+  cmd->add_option("--seed", a->seed, "seed")->capture_default_str();
   return [a] {
-    const std::filesystem::path out = a->out;
-    std::filesystem::create_directories(out / "pictures");
+    const auto t_start = Clock::now();
+    auto since = [](Clock::time_point t) {
+      return std::chrono::duration<double>(Clock::now() - t).count();
+    };
+    const fs::path out = fs::absolute(a->out);
+    fs::remove_all(out / "server");
+    fs::create_directories(out / "pictures");
+    fs::create_directories(out / "logs");
     const sim::Scene scene = sim::loadScene(a->scene);
     std::printf("== demo on %s (%zu objects), output in %s\n", scene.name.c_str(),
                 scene.objects.size(), out.c_str());
+    std::signal(SIGINT, onInterrupt);
+    std::signal(SIGTERM, onInterrupt);
 
-    std::printf("== 1/5 render a realistic wrist scan\n");
-    sim::ScanRenderOptions ro;
-    ro.profile = sim::ScanProfile::kRealistic;
-    ro.views = a->views;
-    ro.write_depth = true;
-    ro.write_true_poses = true;
-    sim::ScanRenderSummary rs;
-    {
-      Progress p("render", a->views, "views");
-      rs = sim::renderScan(scene, ro, out / "scan", &p);
-    }
-    writeContactSheet(out / "scan", out / "pictures" / "scan_views.png");
-
-    std::printf("== 2/5 exact ground-truth ESDF on the 300 x 250 x 90 metric grid\n");
+    std::printf("== 1/6 exact ground-truth ESDF on the 300 x 250 x 90 metric grid\n");
     const sim::GroundTruth truth(scene);
-    const GridSpec spec = sim::metricGrid(scene);
-    DenseGrid gt;
-    double gt_s;
-    {
-      Progress p("ground truth", spec.size(), "points");
-      gt = truth.evaluate(spec, &p);
-      p.finish();
-      gt_s = p.elapsedSeconds();
-    }
+    const DenseGrid gt = truth.evaluate(sim::metricGrid(scene));
     writeEsdfVdb(out / "gt_esdf.vdb", gt);
 
-    std::printf("== 3/5 a coarse %.0f mm ESDF of the same scene\n", 1000 * a->coarse_voxel_m);
-    const Eigen::Vector3d pad = Eigen::Vector3d::Constant(a->coarse_voxel_m);
-    const GridSpec coarse_spec =
-        GridSpec::covering(scene.workspace_min - pad, scene.workspace_max + pad, a->coarse_voxel_m);
-    const DenseGrid coarse = truth.evaluate(coarse_spec);
-    writeEsdfVdb(out / "coarse_esdf.vdb", coarse);
+    std::printf(
+        "== 2/6 start ngpmpc-server and ngpmpc-bridge (simulated Panda on a mock CAN bus)\n");
+    const std::string bus = "mock:ngpmpc-demo-" + std::to_string(getpid());
+    const fs::path port_file = out / "server.port";
+    fs::remove(port_file);
+    Process server(
+        "server",
+        {program("ngpmpc-server", NGPMPC_SERVER_PATH).string(), "--data", (out / "server").string(),
+         "--listen", "127.0.0.1:0", "--port-file", port_file.string()},
+        out / "logs" / "server.log");
+    Process bridge("bridge", {program("ngpmpc-bridge", NGPMPC_BRIDGE_PATH).string(), "--bus", bus},
+                   out / "logs" / "bridge.log");
+    int port = 0;
+    for (int i = 0; i < 1000 && port == 0; ++i) {
+      if (server.poll() >= 0 || bridge.poll() >= 0) break;
+      std::ifstream(port_file) >> port;
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    }
+    for (Process* p : {&server, &bridge})
+      if (p->poll() >= 0)
+        throw std::runtime_error(p->label() + " exited with " + std::to_string(p->poll()) + ":\n" +
+                                 tail(p->log(), 10));
+    if (port == 0) throw std::runtime_error("server: no port after 20 s");
+    std::printf("  server on 127.0.0.1:%d, bridge on %s\n", port, bus.c_str());
 
-    std::printf("== 4/5 score it (Table I metrics) and draw the pictures\n");
-    const sim::EsdfMetrics m = sim::computeEsdfMetrics(gt, coarse);
+    std::printf("== 3/6 ngpmpc-robot run: wrist scan, reconstruction on the server, %d reaches\n",
+                a->goals);
+    std::vector<std::string> argv = {program("ngpmpc-robot", NGPMPC_ROBOT_PATH).string(),
+                                     "run",
+                                     "--server",
+                                     "127.0.0.1:" + std::to_string(port),
+                                     "--can",
+                                     bus,
+                                     "--camera",
+                                     "sim:" + fs::absolute(a->scene).string(),
+                                     "--size",
+                                     a->size,
+                                     "--views",
+                                     std::to_string(a->views),
+                                     "--iterations",
+                                     std::to_string(a->iterations),
+                                     "--seed",
+                                     std::to_string(a->seed),
+                                     "--out",
+                                     (out / "reconstruction").string(),
+                                     "--json",
+                                     (out / "robot.json").string()};
+    {
+      sim::ControlEvalOptions co;
+      std::mt19937_64 rng(a->seed * 31 + 7);
+      const robot::RobotModel panda = robot::RobotModel::panda();
+      for (int g = 0; g < a->goals; ++g) {
+        const auto pose = sim::drawAdmissiblePose(truth, panda, co, rng);
+        if (!pose) break;
+        const Eigen::Vector3d p = pose->T_base_tcp.translation();
+        const Eigen::Vector3d x = pose->T_base_tcp.linear().col(0);
+        char goal[96];
+        std::snprintf(goal, sizeof goal, "%.4f,%.4f,%.4f,%.4f", p.x(), p.y(), p.z(),
+                      std::atan2(x.y(), x.x()));
+        argv.push_back("--goal");
+        argv.push_back(goal);
+      }
+    }
+    const auto t_robot = Clock::now();
+    {
+      Process robot("robot", argv, out / "logs" / "robot.log");
+      LogFollower follow(robot.log(), "robot ");
+      while (robot.poll() < 0) {
+        if (g_interrupted) throw std::runtime_error("interrupted: stopping every process");
+        for (Process* p : {&server, &bridge})
+          if (p->poll() >= 0)
+            throw std::runtime_error(p->label() + " died (status " + std::to_string(p->poll()) +
+                                     "):\n" + tail(p->log(), 10));
+        follow.poll();
+        std::this_thread::sleep_for(std::chrono::milliseconds(200));
+      }
+      follow.poll();
+      if (robot.poll() != 0 && robot.poll() != 3)
+        throw std::runtime_error("ngpmpc-robot run failed (status " + std::to_string(robot.poll()) +
+                                 "):\n" + tail(robot.log(), 15));
+    }
+    const double robot_s = since(t_robot);
+    const nlohmann::json run = nlohmann::json::parse(std::ifstream(out / "robot.json"));
+    bridge.stop(10);
+    server.stop(30);
+
+    std::printf("== 4/6 Table I: the reconstructed ESDF against the exact ground truth\n");
+    const DenseGrid esdf = readDenseGrid(out / "reconstruction" / "esdf.esdf");
+    const sim::EsdfMetrics m = sim::computeEsdfMetrics(gt, esdf);
     {
       nlohmann::json j = m.toJson();
       j["scene"] = scene.name;
-      j["esdf"] = "coarse_esdf.vdb";
-      std::ofstream(out / "coarse_metrics.json") << j.dump(2) << "\n";
+      j["esdf"] = "reconstruction/esdf.vdb";
+      std::ofstream(out / "esdf_metrics.json") << j.dump(2) << "\n";
     }
-    sim::plotAccuracyCurve(m, out / "pictures" / "accuracy_curve.png");
-    sim::plotSdfSlice(truth, coarse, out / "pictures" / "sdf_slice.png");
 
     sim::ControlEvalResult control;
-    if (a->reaches > 0) {
-      std::printf("== 5/5 reach %d goals with MPPI on the coarse map (simulated Panda)\n",
-                  a->reaches);
+    if (a->pairs > 0) {
+      std::printf("== 5/6 Table II: %d reaches on the reconstructed ESDF (simulated Panda)\n",
+                  a->pairs);
       const robot::RobotModel panda = robot::RobotModel::panda();
-      const robot::EsdfMap map(coarse);
+      const robot::EsdfMap map(esdf);
+      const robot::EsdfMap reference(gt);
       sim::ControlEvalOptions co;
-      co.pairs = a->reaches;
-      Progress p("reaches", a->reaches, "runs");
-      control = sim::evaluateControl(truth, panda, map, &map, co, &p);
+      co.pairs = a->pairs;
+      co.seed = a->seed;
+      Progress p("reaches", a->pairs, "runs");
+      control = sim::evaluateControl(truth, panda, map, &reference, co, &p);
       p.finish();
       std::ofstream(out / "control_metrics.json") << control.toJson().dump(2) << "\n";
       sim::plotPaths(truth, control, out / "pictures" / "paths.png");
     }
 
-    std::printf("\n%-34s %s\n", "summary", scene.name.c_str());
-    std::printf("%-34s %d views, %.1f s (%.2f views/s), pose error %.2f mm / %.3f deg\n", "scan",
-                rs.frames, rs.seconds, rs.frames / rs.seconds, 1000 * rs.mean_translation_error_m,
-                rs.mean_rotation_error_deg);
-    std::printf("%-34s %lld points in %.1f s\n", "ground truth", (long long)spec.size(), gt_s);
+    std::printf("== 6/6 pictures\n");
+    sim::plotAccuracyCurve(m, out / "pictures" / "accuracy_curve.png");
+    sim::plotSdfSlice(truth, esdf, out / "pictures" / "sdf_slice.png");
+    const std::string scan_id = run["scan"]["scan_id"];
+    writeContactSheet(out / "server" / "scans" / scan_id / "frames",
+                      out / "pictures" / "scan_views.png");
+    fs::copy_file(out / "reconstruction" / "mesh.ply", out / "mesh.ply",
+                  fs::copy_options::overwrite_existing);
+
+    int reached = 0;
+    for (const auto& r : run.value("reaches", nlohmann::json::array()))
+      reached += r.value("completed", false) && r.value("goal_error_cm", 1e9) < 1.0;
+    const nlohmann::json& s = run["scan"];
+    const nlohmann::json& rec = run["reconstruction"];
+    std::printf("\n%-30s %s\n", "summary", scene.name.c_str());
     std::printf(
-        "%-34s collision_pct %.3f, misclassification_pct %.3f, mean_l1_cm %.3f, max_l1_cm %.3f\n",
-        ("coarse ESDF (" + std::to_string(int(std::lround(1000 * a->coarse_voxel_m))) + " mm)")
-            .c_str(),
-        m.collision_pct, m.misclassification_pct, m.mean_l1_cm, m.max_l1_cm);
-    if (a->reaches > 0)
+        "%-30s %d views, coverage %.1f %% (cells seen by >= 3 views), %d frames stored, "
+        "%.0f s\n",
+        "scan (wrist camera, bus)", s["views_reached"].get<int>(), s["coverage_pct"].get<double>(),
+        s["frames_on_server"].get<int>(), s["seconds"].get<double>());
+    std::printf("%-30s %d steps, train %.0f s, total %.0f s, train PSNR %.1f dB, %llu triangles\n",
+                "reconstruction (server, CPU)", a->iterations, rec["train_s"].get<double>(),
+                rec["total_s"].get<double>(), rec["train_psnr_db"].get<double>(),
+                (unsigned long long)rec["mesh_triangles"].get<uint64_t>());
+    std::printf(
+        "%-30s collision_pct %.3f, misclassification_pct %.3f, mean_l1_cm %.3f, "
+        "max_l1_cm %.3f\n",
+        "Table I (reconstructed ESDF)", m.collision_pct, m.misclassification_pct, m.mean_l1_cm,
+        m.max_l1_cm);
+    std::printf("%-30s %d of %zu goals within 1 cm\n", "reaches over the CAN bus", reached,
+                run.value("reaches", nlohmann::json::array()).size());
+    if (a->pairs > 0)
       std::printf(
-          "%-34s success_rate_pct %.1f, max_penetration_cm %.3f, goal_error_cm %.3f (%zu pairs)\n",
-          "reaches on the coarse ESDF", control.success_rate_pct, control.max_penetration_cm,
-          control.goal_error_cm, control.runs.size());
-    std::printf("%-34s %s\n", "pictures", (out / "pictures").c_str());
+          "%-30s success_rate_pct %.1f, max_penetration_cm %.3f, goal_error_cm %.3f, "
+          "paper_success_rate_pct %.1f (%zu pairs)\n",
+          "Table II (reconstructed ESDF)", control.success_rate_pct, control.max_penetration_cm,
+          control.goal_error_cm, control.paper_success_rate_pct, control.runs.size());
+    std::printf("%-30s %.0f s (robot process %.0f s)\n", "time", since(t_start), robot_s);
+    std::printf("%-30s %s, %s\n", "outputs", (out / "mesh.ply").c_str(),
+                (out / "pictures").c_str());
   };
 }
 

@@ -28,6 +28,7 @@ int main(int argc, char** argv) {
   add(&ngpmpc::cli::addRenderCommand);
   add(&ngpmpc::cli::addGtEsdfCommand);
   add(&ngpmpc::cli::addReconstructCommand);
+  add(&ngpmpc::cli::addBoardViewsCommand);
   add(&ngpmpc::cli::addEvalEsdfCommand);
   add(&ngpmpc::cli::addDemoCommand);
   add(&ngpmpc::cli::addFitSpheresCommand);

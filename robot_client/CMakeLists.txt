@@ -3,6 +3,7 @@ find_package(yaml-cpp REQUIRED)
 
 add_library(ngpmpc_robot STATIC
   src/bus_reach.cpp
+  src/hand_eye.cpp
   src/camera/v4l2_camera.cpp
   src/camera/playback_camera.cpp
   src/joint_bus_master.cpp
@@ -18,7 +19,8 @@ add_library(ngpmpc_robot STATIC
 target_include_directories(ngpmpc_robot PUBLIC include PRIVATE ${urdfdom_INCLUDE_DIRS})
 target_link_libraries(ngpmpc_robot PUBLIC ngpmpc_common ngpmpc_bus Threads::Threads Eigen3::Eigen
                                           opencv_core
-                                   PRIVATE ${urdfdom_LIBRARIES} yaml-cpp TBB::tbb opencv_imgproc opencv_imgcodecs)
+                                   PRIVATE ${urdfdom_LIBRARIES} yaml-cpp TBB::tbb opencv_imgproc opencv_imgcodecs
+                                           opencv_calib3d opencv_aruco)
 target_compile_definitions(ngpmpc_robot PRIVATE
   NGPMPC_ROBOTS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/robots")
 ngpmpc_target_defaults(ngpmpc_robot)
@@ -44,12 +46,15 @@ if(NGPMPC_BUILD_TESTS)
   target_compile_definitions(robot_test PRIVATE NGPMPC_ROBOTS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/robots")
 endif()
 
-add_executable(ngpmpc-robot app/robot_main.cpp app/remote_reconstruct.cpp app/scan_command.cpp)
+add_executable(ngpmpc-robot app/robot_main.cpp app/remote_reconstruct.cpp app/scan_command.cpp
+                            app/calibrate_command.cpp)
 # ngpmpc_sim: the simulated wrist camera (--camera sim:SCENE), the stand-in for a real one.
 target_link_libraries(ngpmpc-robot PRIVATE ngpmpc_robot ngpmpc_scan ngpmpc_recon_client ngpmpc_sim
-                                           ngpmpc_common spdlog::spdlog
+                                           ngpmpc_common spdlog::spdlog opencv_imgcodecs
                                            nlohmann_json::nlohmann_json)
 if(TARGET CLI11::CLI11)
   target_link_libraries(ngpmpc-robot PRIVATE CLI11::CLI11)
 endif()
+target_compile_definitions(ngpmpc-robot PRIVATE
+  NGPMPC_ROBOTS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/robots")
 ngpmpc_target_defaults(ngpmpc-robot)

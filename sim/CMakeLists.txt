@@ -13,7 +13,8 @@ add_library(ngpmpc_sim STATIC
   src/texture.cpp
   src/trajectory.cpp
   src/winding_number.cpp
-  src/wrist_camera.cpp)
+  src/wrist_camera.cpp
+  src/board_views.cpp)
 target_include_directories(ngpmpc_sim PUBLIC include)
 target_link_libraries(ngpmpc_sim
   PUBLIC ngpmpc_common ngpmpc_robot ngpmpc_bridge Eigen3::Eigen nlohmann_json::nlohmann_json embree opencv_core

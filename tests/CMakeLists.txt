@@ -110,3 +110,6 @@ if(NGPMPC_SANITIZE)
 else()
   target_compile_definitions(scan_test PRIVATE NGPMPC_HIL_PARTICLES=500)
 endif()
+
+# Hand-eye calibration from rendered ChArUco board views.
+ngpmpc_add_test(NAME hand_eye_test LABELS unit SOURCES hand_eye_test.cpp LIBS ngpmpc_sim)

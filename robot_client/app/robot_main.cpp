@@ -66,6 +66,7 @@ int main(int argc, char** argv) {
   CLI::App* reach = app.add_subcommand("reach", "move the tool to a pose over the joint bus");
   const auto run_reconstruct = ngpmpc::robot::addRemoteReconstructCommand(app);
   const auto run_scan = ngpmpc::robot::addScanCommands(app);
+  const auto run_calibrate = ngpmpc::robot::addCalibrateCommand(app);
   std::string bus_spec, esdf, goal_text, json_out;
   ngpmpc::robot::BusReachOptions o;
   double safe_z = NAN;
@@ -99,6 +100,7 @@ int main(int argc, char** argv) {
   try {
     if (const int rc = run_reconstruct(); rc >= 0) return rc;
     if (const int rc = run_scan(); rc >= 0) return rc;
+    if (const int rc = run_calibrate(); rc >= 0) return rc;
     const std::vector<double> g = ngpmpc::parseNumberList(goal_text, "--goal");
     if (g.size() != 3 && g.size() != 4)
       throw std::invalid_argument("--goal: expected x,y,z or x,y,z,yaw, got " +

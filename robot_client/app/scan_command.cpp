@@ -16,6 +16,7 @@
 #include "ngpmpc/robot/bus_reach.h"
 #include "ngpmpc/robot/camera/playback_camera.h"
 #include "ngpmpc/robot/camera/v4l2_camera.h"
+#include "ngpmpc/robot/hand_eye.h"
 #include "ngpmpc/robot/reach_controller.h"
 #include "ngpmpc/robot/scan_session.h"
 #include "ngpmpc/sim/wrist_camera.h"
@@ -31,6 +32,8 @@ void onSignal(int) { g_stop = true; }
 struct ScanArgs {
   ServerArgs server;
   std::string can, camera, workspace_text, intrinsics_text, json, size_text = "640x480";
+  std::string hand_eye = std::string(NGPMPC_ROBOTS_DIR) + "/panda/cameras.yaml";
+  std::string camera_name = "wrist";
   double table_top = NAN;
   int views = 0;
   int reach_steps = 150;
@@ -50,6 +53,10 @@ void addScanOptions(CLI::App* cmd, ScanArgs& a) {
   cmd->add_option("--can", a.can, "joint bus: mock:NAME or socketcan:IFNAME");
   cmd->add_option("--camera", a.camera, "sim:SCENE.json | v4l2:/dev/videoN | folder:DIR")
       ->required();
+  cmd->add_option("--hand-eye", a.hand_eye, "cameras.yaml with the camera's hand-eye entry")
+      ->capture_default_str();
+  cmd->add_option("--camera-name", a.camera_name, "the entry's name in --hand-eye")
+      ->capture_default_str();
   cmd->add_option("--workspace", a.workspace_text,
                   "xmin,ymin,zmin,xmax,ymax,zmax (default: the scene's or the dataset's)");
   cmd->add_option("--table-top", a.table_top, "table top z in m (default: the scene's, else 0)");
@@ -101,7 +108,7 @@ CameraSetup openCamera(const ScanArgs& a, const RobotModel& model,
     s.scene = std::make_unique<sim::Scene>(sim::loadScene(where));
     sim::WristCameraOptions o;
     o.intrinsics = CameraIntrinsics::fromFov(w, h, 70);
-    o.T_tcp_camera = ScanPlanOptions::defaultHandEye();
+    o.T_tcp_camera = loadHandEye(a.hand_eye, a.camera_name);
     o.seed = a.seed;
     s.intrinsics = o.intrinsics;
     s.workspace = Eigen::AlignedBox3d(s.scene->workspace_min, s.scene->workspace_max);
@@ -175,6 +182,7 @@ ScanOutcome scan(const ScanArgs& a, ReconstructionClient& client, const RobotMod
   bus = bus::openTransport(a.can);
   const Eigen::VectorXd q0 = readJointPositions(*bus, model, 5.0);
   ScanPlanOptions po;
+  po.T_tcp_camera = loadHandEye(a.hand_eye, a.camera_name);
   po.intrinsics = cam.intrinsics;
   po.seed = a.seed;
   ScanPlan plan = planScan(model, cam.workspace, cam.table_top, q0, po);
