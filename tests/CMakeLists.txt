@@ -113,3 +113,5 @@ endif()
 
 # Hand-eye calibration from rendered ChArUco board views.
 ngpmpc_add_test(NAME hand_eye_test LABELS unit SOURCES hand_eye_test.cpp LIBS ngpmpc_sim)
+ngpmpc_add_test(NAME camera_sources_test LABELS unit SOURCES camera_sources_test.cpp
+  LIBS ngpmpc_sim opencv_imgproc)

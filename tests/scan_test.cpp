@@ -89,6 +89,33 @@ TEST(WristScan, ServerKilledDuringTheScanResumesWithoutSendingFramesTwice) {
   const auto scan = client.getScan(s["scan_id"].get<std::string>());
   ASSERT_EQ(scan.frames_size(), 8);
   for (int i = 0; i < 8; ++i) EXPECT_EQ(scan.frames(i).frame_index(), uint32_t(i));
+
+  // `reach --server --job`: the map comes from the server (checksum verified by the client).
+  ngpmpc::robot::rpb::JobOptions jo;
+  jo.set_iterations(3);
+  jo.set_samples_per_batch(8192);
+  jo.set_esdf_voxel_m(0.03);
+  ngpmpc::robot::ClientOptions slow = o;
+  slow.call_timeout_s = 60;
+  ngpmpc::robot::ReconstructionClient jobs(slow);
+  const auto job = jobs.startReconstruction(s["scan_id"].get<std::string>(), jo);
+  ASSERT_EQ(jobs.watch(job.job_id(), 600).state(), ngpmpc::robot::rpb::JOB_SUCCEEDED);
+  ngpmpc::test::ChildProcess reach(
+      {NGPMPC_ROBOT, "reach", "--bus", bus, "--server", target, "--job", job.job_id(), "--goal",
+       "0.5,0.0,0.35", "--steps", "20", "--particles", std::to_string(NGPMPC_HIL_PARTICLES)},
+      (kOut / "reach.log").string());
+  const int reach_rc = reach.wait(120);
+  EXPECT_TRUE(reach_rc == 0 || reach_rc == 3) << reach.log();
+  EXPECT_NE(reach.log().find("map of " + job.job_id() + " downloaded"), std::string::npos)
+      << reach.log();
+  ngpmpc::test::ChildProcess both({NGPMPC_ROBOT, "reach", "--bus", bus, "--server", target, "--job",
+                                   job.job_id(), "--esdf", summary.string(), "--goal", "0.5,0,0.3"},
+                                  (kOut / "both.log").string());
+  EXPECT_EQ(both.wait(30), 1);
+  EXPECT_NE(both.log().find("give either --esdf FILE or --server HOST:PORT --job ID"),
+            std::string::npos)
+      << both.log();
+
   server->signal(SIGTERM);
   EXPECT_EQ(server->wait(30), 0);
   bridge.signal(SIGTERM);

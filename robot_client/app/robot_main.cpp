@@ -73,8 +73,11 @@ int main(int argc, char** argv) {
   bool no_guidance = false, no_recover = false;
   reach->add_option("--bus", bus_spec, "socketcan:IFNAME or mock:NAME")->required();
   reach->add_option("--esdf", esdf, "the controller's map (.vdb or dense .esdf)")
-      ->required()
       ->check(CLI::ExistingFile);
+  std::string job;
+  ngpmpc::robot::ServerArgs server;
+  server.add(reach);
+  reach->add_option("--job", job, "download the map of this job from --server instead of --esdf");
   reach->add_option("--goal", goal_text, "tool position x,y,z (m, base frame) and yaw (rad)")
       ->required();
   reach->add_option("--steps", o.steps, "control steps while moving")->capture_default_str();
@@ -107,9 +110,19 @@ int main(int argc, char** argv) {
                                   std::to_string(g.size()) + " numbers");
     const Eigen::Isometry3d goal =
         ngpmpc::robot::gripperDownPose({g[0], g[1], g[2]}, g.size() == 4 ? g[3] : 0.0);
-    const std::string ext = std::filesystem::path(esdf).extension();
-    const ngpmpc::robot::EsdfMap map(ext == ".vdb" ? ngpmpc::readEsdfVdb(esdf)
-                                                   : ngpmpc::readEsdf(esdf));
+    if (esdf.empty() == job.empty())
+      throw std::invalid_argument("reach: give either --esdf FILE or --server HOST:PORT --job ID");
+    ngpmpc::DenseGrid grid;
+    if (!job.empty()) {
+      ngpmpc::robot::ReconstructionClient client(server.resolve());
+      grid = client.fetchEsdf(job);  // checksum verified
+      spdlog::info("map of {} downloaded from {}: {} x {} x {}", job, server.client.target,
+                   grid.spec().dims.x(), grid.spec().dims.y(), grid.spec().dims.z());
+    } else {
+      const std::string ext = std::filesystem::path(esdf).extension();
+      grid = ext == ".vdb" ? ngpmpc::readEsdfVdb(esdf) : ngpmpc::readEsdf(esdf);
+    }
+    const ngpmpc::robot::EsdfMap map(grid);
     if (!map.valid())
       throw std::runtime_error("--esdf " + esdf + ": the map is empty or holds non-finite values");
     o.safe_z_m = std::isfinite(safe_z) ? safe_z : map.topZ() + 0.12;
