@@ -6,9 +6,6 @@
 // exact ground truth (Table I), runs the Table II protocol on it, prints one summary table and
 // writes the pictures. Every process it started is stopped, also on Ctrl-C or failure.
 
-#include <fcntl.h>
-#include <signal.h>
-#include <sys/wait.h>
 #include <unistd.h>
 
 #include <chrono>
@@ -23,6 +20,7 @@
 #include <thread>
 
 #include "commands.h"
+#include "ngpmpc/common/child_process.h"
 #include "ngpmpc/common/esdf_vdb.h"
 #include "ngpmpc/common/progress.h"
 #include "ngpmpc/sim/control_eval.h"
@@ -49,59 +47,21 @@ fs::path program(const char* name, const char* build_path) {
                            build_path);
 }
 
-// A started program, output to a log file; stopped (SIGTERM, then SIGKILL) when destroyed.
+// A started program; stopped (SIGTERM, then SIGKILL after 10 s) when destroyed.
 class Process {
  public:
-  Process(const std::string& label, const std::vector<std::string>& argv, const fs::path& log)
-      : label_(label), log_(log) {
-    pid_ = fork();
-    if (pid_ < 0) throw std::runtime_error(label + ": fork failed");
-    if (pid_ == 0) {
-      setpgid(0, 0);  // its own group: Ctrl-C reaches the demo, which stops it in order
-      const int fd = ::open(log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-      if (fd >= 0) {
-        dup2(fd, 1);
-        dup2(fd, 2);
-      }
-      std::vector<char*> args;
-      for (const std::string& a : argv) args.push_back(const_cast<char*>(a.c_str()));
-      args.push_back(nullptr);
-      execv(args[0], args.data());
-      _exit(127);
-    }
-  }
-  ~Process() { stop(10); }
-  Process(const Process&) = delete;
-  Process& operator=(const Process&) = delete;
-
+  Process(std::string label, const std::vector<std::string>& argv, const fs::path& log)
+      : label_(std::move(label)), log_(log), child_(argv, log.string(), 10.0, true) {}
   /// Exit status once it has ended, -1 while it runs.
-  int poll() {
-    if (status_ >= 0 || pid_ <= 0) return status_;
-    int st = 0;
-    if (waitpid(pid_, &st, WNOHANG) == pid_)
-      status_ = WIFEXITED(st) ? WEXITSTATUS(st) : 128 + WTERMSIG(st);
-    return status_;
-  }
-  void stop(double grace_s) {
-    if (pid_ <= 0 || poll() >= 0) return;
-    ::kill(pid_, SIGTERM);
-    const auto until = Clock::now() + std::chrono::duration<double>(grace_s);
-    while (poll() < 0 && Clock::now() < until)
-      std::this_thread::sleep_for(std::chrono::milliseconds(20));
-    if (poll() < 0) {
-      ::kill(pid_, SIGKILL);
-      waitpid(pid_, nullptr, 0);
-      status_ = 137;
-    }
-  }
+  int poll() { return child_.wait(0); }
+  void stop(double grace_s) { child_.stop(grace_s); }
   const std::string& label() const { return label_; }
   const fs::path& log() const { return log_; }
 
  private:
   std::string label_;
   fs::path log_;
-  pid_t pid_ = -1;
-  int status_ = -1;
+  ChildProcess child_;
 };
 
 // Prints the new lines of a log, prefixed, as they appear.

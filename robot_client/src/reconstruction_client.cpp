@@ -106,6 +106,18 @@ void ReconstructionClient::prepare(grpc::ClientContext& context, double timeout_
                          std::chrono::microseconds(int64_t(timeout_s * 1e6)));
 }
 
+template <typename Request, typename Response>
+Response ReconstructionClient::unary(const char* method,
+                                     grpc::Status (rpb::Reconstruction::Stub::*call)(
+                                         grpc::ClientContext*, const Request&, Response*),
+                                     const Request& request) {
+  grpc::ClientContext c;
+  prepare(c, options_.call_timeout_s);
+  Response response;
+  check(method, (stub_.get()->*call)(&c, request, &response));
+  return response;
+}
+
 void ReconstructionClient::waitUntilServing(double timeout_s) {
   auto health = grpc::health::v1::Health::NewStub(channel_);
   using Clock = std::chrono::steady_clock;
@@ -157,28 +169,18 @@ rpb::Scan ReconstructionClient::createScan(const CameraIntrinsics& k,
   r.set_frame_id(frame_id);
   r.set_label(label);
   r.set_expected_frames(expected_frames);
-  grpc::ClientContext c;
-  prepare(c, options_.call_timeout_s);
-  rpb::Scan scan;
-  check("CreateScan", stub_->CreateScan(&c, r, &scan));
-  return scan;
+  return unary("CreateScan", &rpb::Reconstruction::Stub::CreateScan, r);
 }
 
 rpb::Scan ReconstructionClient::getScan(const std::string& scan_id) {
   rpb::GetScanRequest r;
   r.set_scan_id(scan_id);
-  grpc::ClientContext c;
-  prepare(c, options_.call_timeout_s);
-  rpb::Scan scan;
-  check("GetScan", stub_->GetScan(&c, r, &scan));
-  return scan;
+  return unary("GetScan", &rpb::Reconstruction::Stub::GetScan, r);
 }
 
 std::vector<rpb::Scan> ReconstructionClient::listScans() {
-  grpc::ClientContext c;
-  prepare(c, options_.call_timeout_s);
-  rpb::ListScansResponse out;
-  check("ListScans", stub_->ListScans(&c, rpb::ListScansRequest(), &out));
+  const rpb::ListScansResponse out =
+      unary("ListScans", &rpb::Reconstruction::Stub::ListScans, rpb::ListScansRequest());
   std::vector<rpb::Scan> scans;
   for (const rpb::Scan& s : out.scans()) scans.push_back(s);
   return scans;
@@ -187,10 +189,7 @@ std::vector<rpb::Scan> ReconstructionClient::listScans() {
 void ReconstructionClient::deleteScan(const std::string& scan_id) {
   rpb::DeleteScanRequest r;
   r.set_scan_id(scan_id);
-  grpc::ClientContext c;
-  prepare(c, options_.call_timeout_s);
-  rpb::DeleteScanResponse out;
-  check("DeleteScan", stub_->DeleteScan(&c, r, &out));
+  unary("DeleteScan", &rpb::Reconstruction::Stub::DeleteScan, r);
 }
 
 UploadProgress ReconstructionClient::upload(
@@ -283,31 +282,19 @@ rpb::Job ReconstructionClient::startReconstruction(const std::string& scan_id,
   rpb::StartReconstructionRequest r;
   r.set_scan_id(scan_id);
   *r.mutable_options() = options;
-  grpc::ClientContext c;
-  prepare(c, options_.call_timeout_s);
-  rpb::Job job;
-  check("StartReconstruction", stub_->StartReconstruction(&c, r, &job));
-  return job;
+  return unary("StartReconstruction", &rpb::Reconstruction::Stub::StartReconstruction, r);
 }
 
 rpb::Job ReconstructionClient::getJob(const std::string& job_id) {
   rpb::GetJobRequest r;
   r.set_job_id(job_id);
-  grpc::ClientContext c;
-  prepare(c, options_.call_timeout_s);
-  rpb::Job job;
-  check("GetJob", stub_->GetJob(&c, r, &job));
-  return job;
+  return unary("GetJob", &rpb::Reconstruction::Stub::GetJob, r);
 }
 
 rpb::Job ReconstructionClient::cancelJob(const std::string& job_id) {
   rpb::CancelJobRequest r;
   r.set_job_id(job_id);
-  grpc::ClientContext c;
-  prepare(c, options_.call_timeout_s);
-  rpb::Job job;
-  check("CancelJob", stub_->CancelJob(&c, r, &job));
-  return job;
+  return unary("CancelJob", &rpb::Reconstruction::Stub::CancelJob, r);
 }
 
 rpb::Job ReconstructionClient::watch(const std::string& job_id, double timeout_s,

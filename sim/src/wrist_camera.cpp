@@ -1,8 +1,8 @@
 #include "ngpmpc/sim/wrist_camera.h"
 
-#include <time.h>
-
 #include <opencv2/imgproc.hpp>
+
+#include "ngpmpc/bus/can_transport.h"
 
 #include "ngpmpc/sim/scan_render.h"
 
@@ -31,9 +31,7 @@ bool SimulatedWristCamera::grab(robot::CameraFrame* frame, int /*timeout_ms*/) {
   const cv::Mat bgr =
       linearToSrgb8(options_.sensor_effects ? sensorEffects(view.rgb, seed) : view.rgb);
   cv::cvtColor(bgr, frame->rgb, cv::COLOR_BGR2RGB);
-  timespec now{};
-  clock_gettime(CLOCK_MONOTONIC, &now);
-  frame->timestamp_ns = int64_t(now.tv_sec) * 1000000000 + now.tv_nsec;
+  frame->timestamp_ns = bus::monotonicNs();
   frame->sequence = sequence_++;
   return true;
 }

@@ -1,10 +1,10 @@
 #include "ngpmpc/robot/camera/playback_camera.h"
 
-#include <time.h>
-
 #include <fstream>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+
+#include "ngpmpc/bus/can_transport.h"
 
 namespace ngpmpc::robot {
 
@@ -37,9 +37,7 @@ bool PlaybackCamera::grab(CameraFrame* frame, int /*timeout_ms*/) {
   const std::string ext = image.extension().string();
   jpeg_ = ext == ".jpg" || ext == ".jpeg" || ext == ".JPG" || ext == ".JPEG";
   pose_ = f.T_base_camera;
-  timespec now{};
-  clock_gettime(CLOCK_MONOTONIC, &now);
-  frame->timestamp_ns = int64_t(now.tv_sec) * 1000000000 + now.tv_nsec;
+  frame->timestamp_ns = bus::monotonicNs();
   frame->sequence = next_++;
   return true;
 }

@@ -112,6 +112,12 @@ class ReconstructionClient {
 
  private:
   void prepare(grpc::ClientContext& context, double timeout_s) const;
+  /// One unary call with the token and the call deadline; throws RpcError when it fails.
+  template <typename Request, typename Response>
+  Response unary(const char* method,
+                 grpc::Status (rpb::Reconstruction::Stub::*call)(grpc::ClientContext*,
+                                                                 const Request&, Response*),
+                 const Request& request);
   std::string fetchFile(const char* method, const std::string& job_id);
 
   ClientOptions options_;
