@@ -115,3 +115,8 @@ endif()
 ngpmpc_add_test(NAME hand_eye_test LABELS unit SOURCES hand_eye_test.cpp LIBS ngpmpc_sim)
 ngpmpc_add_test(NAME camera_sources_test LABELS unit SOURCES camera_sources_test.cpp
   LIBS ngpmpc_sim opencv_imgproc)
+
+# The main job with small settings: processes started, summary printed, all stopped after.
+ngpmpc_add_test(NAME demo_test LABELS integration SERIAL SOURCES demo_test.cpp LIBS ngpmpc_common)
+target_compile_definitions(demo_test PRIVATE NGPMPC_CLI="$<TARGET_FILE:ngpmpc>")
+add_dependencies(demo_test ngpmpc ngpmpc-server ngpmpc-bridge ngpmpc-robot)
