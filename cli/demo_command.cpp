@@ -140,6 +140,8 @@ Runner addDemoCommand(CLI::App& app) {
     int samples_per_batch = 0;
     int goals = 3;
     int pairs = 20;
+    int particles = robot::MppiOptions{}.particles;
+    int reach_steps = 150;
     uint64_t seed = 1;
   };
   auto a = std::make_shared<Args>();
@@ -156,6 +158,13 @@ Runner addDemoCommand(CLI::App& app) {
       ->capture_default_str();
   cmd->add_option("--pairs", a->pairs, "start-goal pairs of the Table II protocol (0: none)")
       ->check(CLI::Range(0, 200))
+      ->capture_default_str();
+  cmd->add_option("--particles", a->particles,
+                  "MPPI rollouts per control step (robot and Table II)")
+      ->check(CLI::Range(8, 100000))
+      ->capture_default_str();
+  cmd->add_option("--reach-steps", a->reach_steps, "control steps per move between scan views")
+      ->check(CLI::Range(20, 5000))
       ->capture_default_str();
   cmd->add_option("--seed", a->seed, "seed")->capture_default_str();
   return [a] {
@@ -221,6 +230,10 @@ Runner addDemoCommand(CLI::App& app) {
                                      std::to_string(a->iterations),
                                      "--seed",
                                      std::to_string(a->seed),
+                                     "--particles",
+                                     std::to_string(a->particles),
+                                     "--reach-steps",
+                                     std::to_string(a->reach_steps),
                                      "--out",
                                      (out / "reconstruction").string(),
                                      "--json",
@@ -284,6 +297,7 @@ Runner addDemoCommand(CLI::App& app) {
       sim::ControlEvalOptions co;
       co.pairs = a->pairs;
       co.seed = a->seed;
+      co.mppi.particles = a->particles;
       Progress p("reaches", a->pairs, "runs");
       control = sim::evaluateControl(truth, panda, map, &reference, co, &p);
       p.finish();

@@ -117,6 +117,14 @@ ngpmpc_add_test(NAME camera_sources_test LABELS unit SOURCES camera_sources_test
   LIBS ngpmpc_sim opencv_imgproc)
 
 # The main job with small settings: processes started, summary printed, all stopped after.
-ngpmpc_add_test(NAME demo_test LABELS integration SERIAL SOURCES demo_test.cpp LIBS ngpmpc_common)
+ngpmpc_add_test(NAME demo_test LABELS integration SERIAL TIMEOUT 1500 SOURCES demo_test.cpp
+  LIBS ngpmpc_common)
 target_compile_definitions(demo_test PRIVATE NGPMPC_CLI="$<TARGET_FILE:ngpmpc>")
+# Under the sanitizers the controller is several times slower: fewer rollouts keep its step
+# inside the 20 ms period (as in the hardware-in-loop tests).
+if(NGPMPC_SANITIZE)
+  target_compile_definitions(demo_test PRIVATE NGPMPC_DEMO_PARTICLES=100 NGPMPC_DEMO_REACH_STEPS=60)
+else()
+  target_compile_definitions(demo_test PRIVATE NGPMPC_DEMO_PARTICLES=500 NGPMPC_DEMO_REACH_STEPS=150)
+endif()
 add_dependencies(demo_test ngpmpc ngpmpc-server ngpmpc-bridge ngpmpc-robot)

@@ -31,8 +31,15 @@ int processesWith(const std::string& needle) {
 }
 
 std::vector<std::string> smallDemo(const fs::path& out) {
-  return {NGPMPC_CLI, "demo",         "--out", out.string(), "--views", "5",       "--size",
-          "160x120",  "--iterations", "10",    "--goals",    "1",       "--pairs", "1"};
+  return {NGPMPC_CLI,      "demo",
+          "--out",         out.string(),
+          "--views",       "5",
+          "--size",        "160x120",
+          "--iterations",  "10",
+          "--goals",       "1",
+          "--pairs",       "1",
+          "--particles",   std::to_string(NGPMPC_DEMO_PARTICLES),
+          "--reach-steps", std::to_string(NGPMPC_DEMO_REACH_STEPS)};
 }
 
 }  // namespace

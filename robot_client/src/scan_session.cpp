@@ -132,7 +132,8 @@ ScanSessionResult runScanSession(bus::CanTransport& bus, const RobotModel& model
     reach.steps = o.reach_steps;
     reach.rate_hz = o.rate_hz;
     reach.guidance = false;
-    reach.timeout_s = 30;
+    // Generous: a slow controller (a sanitizer build) runs late, not wrong.
+    reach.timeout_s = std::max(30.0, 20.0 * o.reach_steps / o.rate_hz);
     for (size_t v = 0; v < plan.views.size() && !stop; ++v) {
       {
         std::lock_guard lock(mutex);
