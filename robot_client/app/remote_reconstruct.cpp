@@ -22,6 +22,22 @@ void ServerArgs::add(CLI::App* cmd) {
   cmd->add_option("--tls-key", client.tls_key_file, "client key (mutual TLS)");
 }
 
+void JobArgs::add(CLI::App* cmd) {
+  cmd->add_option("--iterations", iterations, "training steps (0: the server's default)");
+  cmd->add_option("--esdf-voxel", esdf_voxel, "ESDF voxel in m (0: 300 x 250 x 90 grid)");
+  cmd->add_option("--unobserved", unobserved, "occupied | free")
+      ->check(CLI::IsMember({"occupied", "free"}))
+      ->capture_default_str();
+}
+
+rpb::JobOptions JobArgs::options() const {
+  rpb::JobOptions o;
+  o.set_iterations(iterations);
+  o.set_esdf_voxel_m(esdf_voxel);
+  o.set_unobserved(unobserved == "free" ? rpb::UNOBSERVED_FREE : rpb::UNOBSERVED_OCCUPIED);
+  return o;
+}
+
 ClientOptions ServerArgs::resolve() const {
   ClientOptions o = client;
   if (!token_file.empty()) {
@@ -71,9 +87,8 @@ std::function<int()> addRemoteReconstructCommand(CLI::App& app) {
   struct Args {
     ServerArgs server;
     std::string scan, out, resume_scan;
-    uint32_t iterations = 0;
-    double esdf_voxel = 0, retry_s = 120, timeout_s = 7200;
-    std::string unobserved = "occupied";
+    JobArgs job;
+    double retry_s = 120, timeout_s = 7200;
   };
   auto a = std::make_shared<Args>();
   a->server.add(cmd);
@@ -82,11 +97,7 @@ std::function<int()> addRemoteReconstructCommand(CLI::App& app) {
       ->required();
   cmd->add_option("--resume-scan", a->resume_scan,
                   "continue the upload into this scan id (printed by an earlier run)");
-  cmd->add_option("--iterations", a->iterations, "training steps (0: the server's default)");
-  cmd->add_option("--esdf-voxel", a->esdf_voxel, "ESDF voxel in m (0: 300 x 250 x 90 grid)");
-  cmd->add_option("--unobserved", a->unobserved, "occupied | free")
-      ->check(CLI::IsMember({"occupied", "free"}))
-      ->capture_default_str();
+  a->job.add(cmd);
   cmd->add_option("--retry-s", a->retry_s, "keep retrying an unreachable server this long")
       ->capture_default_str();
   cmd->add_option("--timeout-s", a->timeout_s, "give up on the job after this long")
@@ -111,11 +122,7 @@ std::function<int()> addRemoteReconstructCommand(CLI::App& app) {
     });
     spdlog::info("upload done: stored={} already_stored={} skipped={}", up.stored,
                  up.already_stored, up.skipped);
-    rpb::JobOptions o;
-    o.set_iterations(a->iterations);
-    o.set_esdf_voxel_m(a->esdf_voxel);
-    o.set_unobserved(a->unobserved == "free" ? rpb::UNOBSERVED_FREE : rpb::UNOBSERVED_OCCUPIED);
-    reconstructOnServer(client, scan_id, o, a->timeout_s, a->out);
+    reconstructOnServer(client, scan_id, a->job.options(), a->timeout_s, a->out);
     return 0;
   };
 }

@@ -19,6 +19,15 @@ struct ServerArgs {
   ClientOptions resolve() const;
 };
 
+/// --iterations, --esdf-voxel and --unobserved: the job options a robot command may set.
+struct JobArgs {
+  uint32_t iterations = 0;
+  double esdf_voxel = 0;
+  std::string unobserved = "occupied";
+  void add(CLI::App* cmd);
+  rpb::JobOptions options() const;
+};
+
 /// Starts a job on a scan, follows it to its end (logging progress) and writes esdf.esdf,
 /// esdf.vdb, mesh.ply and report.json to `out`; throws when the job does not succeed.
 rpb::Job reconstructOnServer(ReconstructionClient& client, const std::string& scan_id,

@@ -41,9 +41,8 @@ struct ScanArgs {
   uint64_t seed = 1;
   double retry_s = 300;
   // run
-  uint32_t iterations = 0;
-  double esdf_voxel = 0;
-  std::string unobserved = "occupied", out = "out/run";
+  JobArgs job;
+  std::string out = "out/run";
   std::vector<std::string> goals;
   int goal_steps = 500;
 };
@@ -245,11 +244,7 @@ std::function<int()> addScanCommands(CLI::App& app) {
   CLI::App* run_cmd = app.add_subcommand(
       "run", "scan, reconstruct on the server, then reach goals on the downloaded ESDF");
   addScanOptions(run_cmd, *a);
-  run_cmd->add_option("--iterations", a->iterations, "training steps (0: the server's default)");
-  run_cmd->add_option("--esdf-voxel", a->esdf_voxel, "ESDF voxel in m (0: 300 x 250 x 90 grid)");
-  run_cmd->add_option("--unobserved", a->unobserved, "occupied | free")
-      ->check(CLI::IsMember({"occupied", "free"}))
-      ->capture_default_str();
+  a->job.add(run_cmd);
   run_cmd->add_option("--out", a->out, "folder for the ESDF, mesh and summary")
       ->capture_default_str();
   run_cmd->add_option("--goal", a->goals, "x,y,z[,yaw] tool goal (repeat for several)");
@@ -267,11 +262,7 @@ std::function<int()> addScanCommands(CLI::App& app) {
     nlohmann::json summary = {{"scan", s.summary}};
     int rc = 0;
     if (run_cmd->parsed()) {
-      rpb::JobOptions o;
-      o.set_iterations(a->iterations);
-      o.set_esdf_voxel_m(a->esdf_voxel);
-      o.set_unobserved(a->unobserved == "free" ? rpb::UNOBSERVED_FREE : rpb::UNOBSERVED_OCCUPIED);
-      const rpb::Job job = reconstructOnServer(client, s.scan_id, o, 7200, a->out);
+      const rpb::Job job = reconstructOnServer(client, s.scan_id, a->job.options(), 7200, a->out);
       summary["reconstruction"] = {{"job_id", job.job_id()},
                                    {"train_s", job.summary().train_s()},
                                    {"total_s", job.summary().total_s()},
