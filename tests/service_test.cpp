@@ -13,6 +13,7 @@
 #include <thread>
 
 #include "child_process.h"
+#include "ngpmpc/common/crc32.h"
 #include "ngpmpc/common/esdf_vdb.h"
 #include "ngpmpc/robot/reconstruction_client.h"
 #include "reflection_probe.grpc.pb.h"
@@ -30,10 +31,7 @@ const fs::path kOut =
     fs::temp_directory_path() / ("ngpmpc_service_test_" + std::to_string(getpid()));
 const std::string kToken = "s3cret-token-0123456789abcdef";
 
-uint32_t crcOf(const std::string& bytes) {
-  return uint32_t(::crc32(::crc32(0L, Z_NULL, 0), reinterpret_cast<const Bytef*>(bytes.data()),
-                          uInt(bytes.size())));
-}
+uint32_t crcOf(const std::string& bytes) { return ngpmpc::crc32Of(bytes); }
 
 std::string readFile(const fs::path& p) {
   std::ifstream in(p, std::ios::binary);
@@ -775,6 +773,25 @@ TEST_F(ServiceTest, RobotReconstructCommandWritesTheResults) {
   EXPECT_EQ(ngpmpc::readEsdfVdb(out / "esdf.vdb").spec().dims, esdf.spec().dims);
   EXPECT_TRUE(fs::exists(out / "mesh.ply"));
   EXPECT_NE(readFile(out / "report.json").find("ngpmpc-reconstruction/1"), std::string::npos);
+
+  // `scan --camera folder:DIR`: a recorded scan uploaded as stored, with its poses (no arm).
+  const fs::path summary = kOut / "folder_scan.json";
+  const std::string folder = std::string(NGPMPC_ROBOT) + " scan --server " + server.target() +
+                             " --camera folder:" + transforms.parent_path().string() + " --json " +
+                             summary.string() + " > " + (kOut / "folder_scan.log").string() +
+                             " 2>&1";
+  ASSERT_EQ(std::system(folder.c_str()), 0) << readFile(kOut / "folder_scan.log");
+  const std::string json = readFile(summary);
+  EXPECT_NE(json.find("\"frames_on_server\": 24"), std::string::npos) << json;
+  ReconstructionClient client(optionsFor(server));
+  const Dataset d = load(transforms);
+  for (const rpb::Scan& listed : client.listScans()) {
+    if (listed.label().rfind("folder:", 0) != 0) continue;
+    const rpb::Scan s = client.getScan(listed.scan_id());
+    ASSERT_EQ(s.frames_size(), 24);
+    for (const rpb::StoredFrame& f : s.frames())
+      EXPECT_EQ(f.crc32(), crcOf(d.frames[f.frame_index()].bytes)) << f.frame_index();
+  }
 
   const std::string unreachable = std::string(NGPMPC_ROBOT) +
                                   " reconstruct --server 127.0.0.1:1 --retry-s 0.5 --scan " +

@@ -163,18 +163,27 @@ ScanOutcome scan(const ScanArgs& a, ReconstructionClient& client, const RobotMod
     return q_now;
   });
   ScanOutcome out;
-  if (cam.playback) {  // a recorded scan: its frames and poses, no arm
-    CameraIntrinsics k;
-    Eigen::AlignedBox3d ws;
-    const auto frames = ReconstructionClient::framesOfDataset(
-        std::filesystem::path(a.camera.substr(7)) / "transforms.json", &k, &ws);
+  if (cam.playback) {  // a recorded scan: its frames as stored, with their poses; no arm
+    std::vector<UploadFrame> frames;
+    CameraFrame frame;
+    while (cam.playback->grab(&frame, 0)) {
+      UploadFrame f;
+      f.index = uint32_t(frame.sequence);
+      f.encoding = cam.playback->encodedIsJpeg() ? rpb::JPEG : rpb::PNG;
+      f.T_base_camera = cam.playback->pose();
+      f.timestamp_ns = frame.timestamp_ns;
+      f.bytes = cam.playback->encoded();
+      frames.push_back(std::move(f));
+    }
     out.scan_id =
-        client.createScan(k, cam.workspace, "base", a.camera, uint32_t(frames.size())).scan_id();
+        client.createScan(cam.intrinsics, cam.workspace, "base", a.camera, uint32_t(frames.size()))
+            .scan_id();
     const UploadProgress p = client.uploadWithRetry(out.scan_id, frames, a.retry_s);
     out.summary = {{"scan_id", out.scan_id},
+                   {"camera", a.camera},
                    {"frames_captured", frames.size()},
                    {"frames_stored", p.stored},
-                   {"camera", a.camera}};
+                   {"frames_on_server", client.getScan(out.scan_id).frame_count()}};
     return out;
   }
   if (a.can.empty()) throw std::invalid_argument("--can: required to move the arm");

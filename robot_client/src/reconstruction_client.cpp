@@ -1,7 +1,5 @@
 #include "ngpmpc/robot/reconstruction_client.h"
 
-#include <zlib.h>
-
 #include <algorithm>
 #include <chrono>
 #include <cstring>
@@ -10,6 +8,7 @@
 #include <thread>
 
 #include "health.grpc.pb.h"
+#include "ngpmpc/common/crc32.h"
 #include "ngpmpc/common/transforms_json.h"
 
 namespace ngpmpc::robot {
@@ -22,16 +21,6 @@ std::string readFile(const std::string& path, const char* what) {
   std::ifstream in(path, std::ios::binary);
   if (!in) throw std::runtime_error(std::string(what) + ": cannot read " + path);
   return std::string(std::istreambuf_iterator<char>(in), {});
-}
-
-uint32_t crc32Of(std::string_view bytes) {
-  uLong crc = ::crc32(0L, Z_NULL, 0);
-  for (size_t at = 0; at < bytes.size();) {
-    const uInt n = uInt(std::min<size_t>(bytes.size() - at, 1u << 30));
-    crc = ::crc32(crc, reinterpret_cast<const Bytef*>(bytes.data() + at), n);
-    at += n;
-  }
-  return uint32_t(crc);
 }
 
 void check(const char* method, const grpc::Status& status) {

@@ -166,7 +166,6 @@ ScanSessionResult runScanSession(bus::CanTransport& bus, const RobotModel& model
       f.T_base_camera = model.tipPose(q) * o.T_tcp_camera;
       f.timestamp_ns = frame.timestamp_ns;
       f.bytes.assign(jpeg.begin(), jpeg.end());
-      result.poses.push_back(f.T_base_camera);
       {
         std::lock_guard lock(mutex);
         queue.push_back(std::move(f));

@@ -473,17 +473,6 @@ PutFrameResult FrameStore::putFrame(const pb::FrameHeader& h, std::string_view b
   return {pb::FrameAck::STORED, crc, scan.frame_count()};
 }
 
-std::string FrameStore::readFrame(std::string_view scan_id, uint32_t frame_index) const {
-  if (!scanRow(scan_id)) scanNotFound(scan_id);
-  std::lock_guard lock(db_mutex_);
-  Stmt s(db_, "SELECT encoding FROM frames WHERE scan_id = ? AND idx = ?");
-  s.bind(1, scan_id).bind(2, frame_index);
-  if (!s.step())
-    throw ServiceError(Code::kNotFound, "frame_index: " + std::to_string(frame_index) +
-                                            " is not stored in " + std::string(scan_id));
-  return readAll(framePath(scan_id, frame_index, pb::ImageEncoding(s.integer(0))));
-}
-
 pb::Job FrameStore::createJob(std::string_view scan_id, const pb::JobOptions& options) {
   std::optional<ScanRow> row = scanRow(scan_id);
   if (!row) scanNotFound(scan_id);

@@ -285,17 +285,6 @@ void checkFrame(const pb::FrameHeader& h, std::string_view bytes, const CameraIn
             std::to_string(decoded.rows) + ", not the declared size");
 }
 
-uint32_t crc32Of(std::string_view bytes) {
-  uLong crc = ::crc32(0L, Z_NULL, 0);
-  size_t at = 0;
-  while (at < bytes.size()) {  // zlib takes uInt lengths
-    const uInt n = uInt(std::min<size_t>(bytes.size() - at, 1u << 30));
-    crc = ::crc32(crc, reinterpret_cast<const Bytef*>(bytes.data() + at), n);
-    at += n;
-  }
-  return uint32_t(crc);
-}
-
 std::string newId(std::string_view prefix) {
   static thread_local std::mt19937_64 rng([] {
     std::random_device device;

@@ -40,7 +40,6 @@ struct ScanSessionResult {
   int upload_retries = 0;
   double max_goal_error_m = 0;  ///< of the moves, tool position
   double seconds = 0;
-  std::vector<Eigen::Isometry3d> poses;  ///< of the captured frames, camera to base
 };
 
 /// The arm's joint positions from the bus (waits up to timeout_s for a state of every joint).

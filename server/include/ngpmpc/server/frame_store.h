@@ -62,8 +62,6 @@ class FrameStore {
 
   /// Validates and stores one frame (durable when this returns).
   PutFrameResult putFrame(const pb::FrameHeader& header, std::string_view bytes);
-  /// The stored bytes of one frame.
-  std::string readFrame(std::string_view scan_id, uint32_t frame_index) const;
 
   /// Finishes the scan (no more frames) and records a queued job, in one transaction.
   pb::Job createJob(std::string_view scan_id, const pb::JobOptions& options);

@@ -10,6 +10,7 @@
 #include <string_view>
 
 #include "ngpmpc/common/camera.h"
+#include "ngpmpc/common/crc32.h"
 #include "reconstruction.pb.h"
 
 namespace ngpmpc::server {
@@ -84,8 +85,8 @@ void checkFrameHeader(const pb::FrameHeader& header, const FrameLimits& limits);
 void checkFrame(const pb::FrameHeader& header, std::string_view bytes,
                 const CameraIntrinsics& scan_intrinsics, const FrameLimits& limits);
 
-/// zlib CRC-32 of a byte range.
-uint32_t crc32Of(std::string_view bytes);
+/// zlib CRC-32 of a byte range (shared with the client).
+using ::ngpmpc::crc32Of;
 
 /// Server-generated identifiers: "scan-" or "job-" and 16 lowercase hex digits. A client string
 /// is looked up only once it has this exact form (it never becomes a path otherwise).
