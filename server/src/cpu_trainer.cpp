@@ -63,6 +63,45 @@ void parallelFor(int64_t n, F&& f, int64_t grain = 1) {
                     });
 }
 
+// What a ray sees once it leaves the last cascade: a colour per direction, a latitude-longitude
+// texture of logits with bilinear lookup (instant-ngp's learned environment map). The room far
+// behind the table costs no samples and needs no floaters in the workspace to explain it.
+struct EnvironmentMap {
+  static constexpr int kWidth = 64, kHeight = 32;
+  std::vector<float> logits = std::vector<float>(3 * kWidth * kHeight, 0.f);
+  DenseAdam adam{3 * kWidth * kHeight};
+  std::vector<float> grad = std::vector<float>(3 * kWidth * kHeight, 0.f);
+
+  // The four texels around direction d and their weights.
+  static void texels(const float* d, int32_t* index, float* weight) {
+    const float phi = std::atan2(d[1], d[0]);                   // [-pi, pi]
+    const float theta = std::acos(std::clamp(d[2], -1.f, 1.f));  // [0, pi]
+    const float u = (phi + float(M_PI)) * (kWidth / (2 * float(M_PI))) - 0.5f;
+    const float v = std::clamp(theta * (kHeight / float(M_PI)) - 0.5f, 0.f, kHeight - 1.f);
+    const float fu = std::floor(u), fv = std::min(std::floor(v), kHeight - 2.f);
+    const float au = u - fu, av = v - fv;
+    const int u0 = (int(fu) % kWidth + kWidth) % kWidth, u1 = (u0 + 1) % kWidth;
+    const int v0 = int(fv), v1 = v0 + 1;
+    index[0] = v0 * kWidth + u0;
+    index[1] = v0 * kWidth + u1;
+    index[2] = v1 * kWidth + u0;
+    index[3] = v1 * kWidth + u1;
+    weight[0] = (1 - au) * (1 - av);
+    weight[1] = au * (1 - av);
+    weight[2] = (1 - au) * av;
+    weight[3] = au * av;
+  }
+  // Colour (after the sigmoid) and, for backward, d colour / d logit per channel.
+  void colour(const int32_t* index, const float* weight, float* rgb, float* slope) const {
+    for (int a = 0; a < 3; ++a) {
+      float x = 0;
+      for (int k = 0; k < 4; ++k) x += weight[k] * logits[3 * index[k] + a];
+      rgb[a] = sigmoid(x);
+      if (slope) slope[a] = rgb[a] * (1 - rgb[a]);
+    }
+  }
+};
+
 }  // namespace
 
 std::string TrainerConfig::validate() const {
@@ -81,6 +120,19 @@ std::string TrainerConfig::validate() const {
   if (cascades < 1 || cascades > 8) return "cascades must be in [1, 8]";
   if (occupancy_interval < 1) return "occupancy_interval must be >= 1";
   if (!(near_m >= 0)) return "near_m must be >= 0";
+  if (!(occupancy_warmup_fraction >= 0) || occupancy_warmup_fraction > 1)
+    return "occupancy_warmup_fraction must be in [0, 1]";
+  if (coarse_to_fine_start_levels < 1) return "coarse_to_fine_start_levels must be >= 1";
+  if (!(coarse_to_fine_fraction >= 0) || coarse_to_fine_fraction > 1)
+    return "coarse_to_fine_fraction must be in [0, 1]";
+  if (target_samples_per_ray < 0 || target_samples_per_ray > max_samples_per_ray)
+    return "target_samples_per_ray must be in [0, max_samples_per_ray]";
+  if (!(distortion_weight >= 0) || distortion_weight > 10)
+    return "distortion_weight must be in [0, 10]";
+  if (!(initial_density > 0) || initial_density > 1e4)
+    return "initial_density must be in (0, 10000] 1/m";
+  if (!(outer_step_cells >= 0) || outer_step_cells > 8)
+    return "outer_step_cells must be in [0, 8]";
   if (!(pose_learning_rate >= 0)) return "pose_learning_rate must be >= 0";
   return "";
 }
@@ -98,6 +150,7 @@ nlohmann::json TrainerConfig::toJson() const {
       {"iterations", iterations},
       {"samples_per_batch", samples_per_batch},
       {"max_samples_per_ray", max_samples_per_ray},
+      {"target_samples_per_ray", target_samples_per_ray},
       {"learning_rate", learning_rate},
       {"final_learning_rate_fraction", final_learning_rate_fraction},
       {"occupancy",
@@ -105,9 +158,15 @@ nlohmann::json TrainerConfig::toJson() const {
         {"cascades", cascades},
         {"interval", occupancy_interval},
         {"decay", occupancy_decay},
-        {"opacity", occupancy_opacity}}},
+        {"opacity", occupancy_opacity},
+        {"warmup_fraction", occupancy_warmup_fraction}}},
       {"near_m", near_m},
       {"cone_angle", cone_angle},
+      {"coarse_to_fine", {{"start_levels", coarse_to_fine_start_levels}, {"fraction", coarse_to_fine_fraction}}},
+      {"start_at_foreground", start_at_foreground},
+      {"distortion_weight", distortion_weight},
+      {"initial_density", initial_density},
+      {"outer_step_cells", outer_step_cells},
       {"transmittance_stop", transmittance_stop},
       {"refine_poses", refine_poses},
       {"pose_learning_rate", pose_learning_rate},
@@ -127,10 +186,11 @@ namespace {
 struct Batch {
   int64_t ray_capacity = 0, sample_capacity = 0;
   // rays
-  std::vector<float> origin, dir, target, t_start, sh;
+  std::vector<float> origin, dir, target, t_start, sh, step;
   std::vector<int> frame;
   std::vector<int64_t> count, offset, kept, kept_offset;
-  std::vector<float> color, t_end, ray_loss, bg_grad;
+  std::vector<float> color, t_end, ray_loss, bg_grad, bg, bg_slope, bg_weight;
+  std::vector<int32_t> bg_index;
   // samples
   std::vector<float> unit, t, dt, sigma;
   std::vector<int> ray;
@@ -150,6 +210,7 @@ struct Batch {
     dir.assign(3 * rays, 0);
     target.assign(3 * rays, 0);
     t_start.assign(rays, 0);
+    step.assign(rays, 0);
     sh.assign(16 * rays, 0);
     frame.assign(rays, 0);
     count.assign(rays, 0);
@@ -160,6 +221,10 @@ struct Batch {
     t_end.assign(rays, 0);
     ray_loss.assign(rays, 0);
     bg_grad.assign(3 * rays, 0);
+    bg.assign(3 * rays, 0);
+    bg_slope.assign(3 * rays, 0);
+    bg_weight.assign(4 * rays, 0);
+    bg_index.assign(4 * rays, 0);
     unit.assign(3 * samples, 0);
     t.assign(samples, 0);
     dt.assign(samples, 0);
@@ -202,16 +267,58 @@ class CpuTrainer final : public RadianceFieldTrainer {
   const TrainerConfig& config() const override { return config_; }
 
  private:
+  // Encoding coordinates: the foreground cube maps to [0.25, 0.75]^3 linearly, the space
+  // around it is contracted into the rest of the unit cube (mip-NeRF 360's contraction in the
+  // max norm). Without it, samples of the outer cascades wrapped onto the coarse dense levels'
+  // entries of the foreground and the field never became opaque (measured on the sphere scan).
+  void toUnit(const float* p, float* u) const {
+    float q[3], m = 0;
+    for (int a = 0; a < 3; ++a) {
+      q[a] = (p[a] - centre_[a]) / half0_;
+      m = std::max(m, std::abs(q[a]));
+    }
+    const float k = m <= 1.f ? 1.f : (2.f - 1.f / m) / m;
+    for (int a = 0; a < 3; ++a) u[a] = 0.5f + 0.25f * k * q[a];
+  }
+  // Where a ray's samples begin: the scan looks at the foreground cube from outside, so the air
+  // between a camera and the cube is not modelled (it is where floaters in front of each camera
+  // would grow). A ray that misses the cube starts where it passes closest to the cube's centre.
+  float rayStart(const float* o, const float* d) const {
+    const float near = float(config_.near_m);
+    if (!config_.start_at_foreground) return near;
+    float t_in = -std::numeric_limits<float>::infinity(), t_out = std::numeric_limits<float>::infinity();
+    for (int a = 0; a < 3; ++a) {
+      const float lo = centre_[a] - half0_ - o[a], hi = centre_[a] + half0_ - o[a];
+      if (std::abs(d[a]) < 1e-9f) {
+        if (lo > 0 || hi < 0) t_in = std::numeric_limits<float>::infinity();
+        continue;
+      }
+      const float t0 = lo / d[a], t1 = hi / d[a];
+      t_in = std::max(t_in, std::min(t0, t1));
+      t_out = std::min(t_out, std::max(t0, t1));
+    }
+    if (t_in <= t_out && t_out > 0) return std::max(near, t_in);
+    float closest = 0;
+    for (int a = 0; a < 3; ++a) closest += (centre_[a] - o[a]) * d[a];
+    return std::max(near, closest);
+  }
+  static bool inForeground(const float* u) {
+    return u[0] >= 0.25f && u[0] <= 0.75f && u[1] >= 0.25f && u[1] <= 0.75f && u[2] >= 0.25f &&
+           u[2] <= 0.75f;
+  }
   // Occupancy grid.
   int cascadeOf(const float* p) const;
   int64_t cellOf(const float* p, int c) const;
   template <bool kWrite>
-  int64_t march(const float* o, const float* d, float t_start, int64_t max, float* unit, float* t,
-                float* dt) const;
+  int64_t march(const float* o, const float* d, float t_start, int64_t max, float dt_min,
+                float* unit, float* t, float* dt, int64_t* foreground = nullptr) const;
   void updateOccupancy(bool full);
 
   // Pass pieces shared by training and rendering.
-  int64_t marchBatch(Batch& b, int64_t rays, int64_t max_per_ray) const;
+  int64_t marchBatch(Batch& b, int64_t rays, int64_t max_per_ray, float dt_min,
+                     int64_t target_per_ray = 0) const;
+  /// One level of the encoding, zeros for a level not yet switched on.
+  void encodeLevel(int level, const float* unit, int64_t n, float* out) const;
   void forwardDensity(Batch& b, int64_t samples) const;
   void densityMlp(Batch& b, int64_t samples) const;
   void compact(Batch& b, int64_t rays) const;
@@ -238,8 +345,7 @@ class CpuTrainer final : public RadianceFieldTrainer {
   SparseAdam hash_adam_;
   std::vector<DenseAdam> mlp_adam_;  // density layers then colour layers
   std::vector<MatrixXf> mlp_grad_;
-  Eigen::Vector3f background_ = Eigen::Vector3f::Constant(0.5f);  // logits of the colour
-  DenseAdam background_adam_{3};
+  EnvironmentMap background_;
   std::vector<float> pose_;  // 6 per frame: rotation vector, translation (camera frame)
   std::vector<float> pose_grad_;
   std::vector<double> ray_pose_grad_;  // 6 per ray
@@ -258,6 +364,13 @@ class CpuTrainer final : public RadianceFieldTrainer {
   std::vector<Mlp::Workspace> occ_ws_;
   std::vector<MatrixXf> occ_enc_, occ_out_;
 
+  // Log-density = density-MLP output + this constant: the untrained field starts as a fog of
+  // config.initial_density, so that rays end inside the scene box and free space is carved.
+  float log_density_offset_ = 0;
+  // Levels of the hash encoding in use: training starts with the coarse ones and adds the finer
+  // ones one by one (coarse to fine), so that the fine levels cannot memorise each view's pixels
+  // before the coarse ones have found the geometry that all views agree on.
+  int active_levels_ = 0;
   Batch batch_;
   int iteration_ = 0;
   int64_t rays_per_batch_ = 1024;
@@ -303,6 +416,8 @@ CpuTrainer::CpuTrainer(const TrainerConfig& config, TrainingData data, const Sce
   pose_adam_ = DenseAdam(int64_t(6 * frames));
   for (const TrainingView& v : data_.views) poses_f_.push_back(v.T_base_camera.cast<float>());
 
+  log_density_offset_ = float(std::log(config.initial_density));
+  active_levels_ = encoding_.levels();
   // Occupancy grid.
   grid_ = config.occupancy_resolution;
   half0_ = float(0.5 * box.side_m);
@@ -354,11 +469,36 @@ int64_t CpuTrainer::cellOf(const float* p, int c) const {
 }
 
 template <bool kWrite>
-int64_t CpuTrainer::march(const float* o, const float* d, float t_start, int64_t max, float* unit,
-                          float* t_out, float* dt_out) const {
-  const float inv_side = 1.f / float(box_.side_m);
+int64_t CpuTrainer::march(const float* o, const float* d, float t_start, int64_t max,
+                          float dt_min, float* unit, float* t_out, float* dt_out,
+                          int64_t* foreground) const {
+  int64_t n_fg = 0;
   const float sqrt3 = 1.7320508f;
+  // A camera outside the outermost cascade starts where its ray enters it.
   float t = t_start;
+  {
+    const float H = std::ldexp(half0_, config_.cascades - 1);
+    float t_in = 0, t_out = std::numeric_limits<float>::infinity();
+    for (int a = 0; a < 3; ++a) {
+      const float lo = centre_[a] - H - o[a], hi = centre_[a] + H - o[a];
+      if (std::abs(d[a]) < 1e-9f) {
+        if (lo > 0 || hi < 0) {
+          if (foreground) *foreground = 0;
+          return 0;
+        }
+        continue;
+      }
+      const float inv = 1.f / d[a];
+      const float t0 = std::min(lo * inv, hi * inv), t1 = std::max(lo * inv, hi * inv);
+      t_in = std::max(t_in, t0);
+      t_out = std::min(t_out, t1);
+    }
+    if (t_in > t_out || t_out < t) {
+      if (foreground) *foreground = 0;
+      return 0;
+    }
+    t = std::max(t, t_in + 1e-4f * dt0_);
+  }
   int64_t n = 0;
   // Optical depth estimated from the occupancy grid's densities (each cell's largest seen
   // value, so an overestimate): past this depth no sample can matter, and the march stops
@@ -372,14 +512,19 @@ int64_t CpuTrainer::march(const float* o, const float* d, float t_start, int64_t
     const int64_t cell = cellOf(p, c);
     const float half = std::ldexp(half0_, c), cell_size = 2 * half / grid_;
     if (occ_bits_[cell]) {
-      const float dt =
-          c == 0 ? dt0_ : std::clamp(t * float(config_.cone_angle), dt0_, cell_size * sqrt3);
+      // Outside the foreground cube the geometry only has to absorb the background's
+      // appearance: about one sample per occupancy cell.
+      const float lower = std::max(dt_min, cell_size * float(config_.outer_step_cells));
+      const float dt = c == 0 ? dt_min
+                              : std::clamp(t * float(config_.cone_angle), lower,
+                                           std::max(lower, cell_size * sqrt3));
       if constexpr (kWrite) {
-        for (int a = 0; a < 3; ++a) unit[3 * n + a] = (p[a] - float(box_.min_m[a])) * inv_side;
+        toUnit(p, &unit[3 * n]);
         t_out[n] = t;
         dt_out[n] = dt;
       }
       ++n;
+      n_fg += c == 0;
       t += dt;
       tau += occ_density_[cell] * dt;
       if (tau > kStopDepth) break;
@@ -399,14 +544,15 @@ int64_t CpuTrainer::march(const float* o, const float* d, float t_start, int64_t
       t += std::max(t_exit, 0.f) + 1e-3f * dt0_;
     }
   }
+  if (foreground) *foreground = n_fg;
   return n;
 }
 
 void CpuTrainer::densityBlock(const float* unit, int64_t n, float* sigma, Mlp::Workspace& ws,
                               MatrixXf& enc, MatrixXf& out) const {
-  encoding_.forward(unit, n, enc.data());
+  for (int l = 0; l < encoding_.levels(); ++l) encodeLevel(l, unit, n, enc.data());
   density_mlp_.forward(enc, out, int(n), ws);
-  for (int64_t s = 0; s < n; ++s) sigma[s] = truncExp(out(0, s));
+  for (int64_t s = 0; s < n; ++s) sigma[s] = truncExp(out(0, s) + log_density_offset_);
 }
 
 void CpuTrainer::updateOccupancy(bool full) {
@@ -439,7 +585,6 @@ void CpuTrainer::updateOccupancy(bool full) {
         occ_cells_[m++] = occupied_[rng.next() % uint64_t(occupied_.size())];
   }
   // A random point in each chosen cell.
-  const float inv_side = 1.f / float(box_.side_m);
   for (int64_t i = 0; i < m; ++i) {
     const int64_t cell = occ_cells_[i];
     const int c = int(cell / g3);
@@ -447,10 +592,9 @@ void CpuTrainer::updateOccupancy(bool full) {
     const int64_t ijk[3] = {local / (int64_t(grid_) * grid_), (local / grid_) % grid_,
                             local % grid_};
     const float half = std::ldexp(half0_, c), size = 2 * half / grid_;
-    for (int a = 0; a < 3; ++a) {
-      const float p = centre_[a] - half + (float(ijk[a]) + rng.uniform()) * size;
-      occ_unit_[3 * i + a] = (p - float(box_.min_m[a])) * inv_side;
-    }
+    float p[3];
+    for (int a = 0; a < 3; ++a) p[a] = centre_[a] - half + (float(ijk[a]) + rng.uniform()) * size;
+    toUnit(p, &occ_unit_[3 * i]);
   }
   // Lane k evaluates blocks k, k + lanes, ... with its own scratch.
   const int64_t blocks = (m + kBlock - 1) / kBlock;
@@ -475,10 +619,13 @@ void CpuTrainer::updateOccupancy(bool full) {
   // instant-ngp: without the cap a field that has not yet found its surfaces empties the grid
   // and never recovers (measured: the sphere scan trained to nothing).
   const float thr = std::min(float(config_.occupancy_opacity / dt0_), float(mean));
+  // While warming up nothing is skipped: a cell whose density has not moved yet would otherwise
+  // fall under the mean as soon as anything else grows, and never be trained again.
+  const int warm = int(config_.occupancy_warmup_fraction * config_.iterations);
   occupied_.clear();
   int64_t occupied0 = 0;
   for (int64_t cell = 0; cell < cells; ++cell) {
-    const bool on = occ_density_[cell] > std::ldexp(thr, -int(cell / g3));
+    const bool on = iteration_ < warm || occ_density_[cell] > std::ldexp(thr, -int(cell / g3));
     occ_bits_[cell] = on;
     if (on) {
       occupied_.push_back(cell);
@@ -490,12 +637,25 @@ void CpuTrainer::updateOccupancy(bool full) {
 
 // --- passes ----------------------------------------------------------------------------------
 
-int64_t CpuTrainer::marchBatch(Batch& b, int64_t rays, int64_t max) const {
+int64_t CpuTrainer::marchBatch(Batch& b, int64_t rays, int64_t max, float dt_min,
+                               int64_t target) const {
   parallelFor(
       rays,
       [&](int64_t r) {
-        b.count[r] = march<false>(&b.origin[3 * r], &b.dir[3 * r], b.t_start[r], max, nullptr,
-                                  nullptr, nullptr);
+        float step = dt_min;
+        int64_t fg = 0;
+        int64_t n = march<false>(&b.origin[3 * r], &b.dir[3 * r], b.t_start[r], max, step, nullptr,
+                                 nullptr, nullptr, &fg);
+        // A ray through much occupied foreground takes longer steps there, so that it holds
+        // about `target` foreground samples: early in training (while the occupancy grid is
+        // still mostly full) a batch then holds many more rays, which is what clears empty space.
+        for (int round = 0; round < 3 && target > 0 && fg > target + target / 4; ++round) {
+          step *= float(fg) / float(target);
+          n = march<false>(&b.origin[3 * r], &b.dir[3 * r], b.t_start[r], max, step, nullptr,
+                           nullptr, nullptr, &fg);
+        }
+        b.count[r] = n;
+        b.step[r] = step;
       },
       64);
   // A batch never overflows: the rays whose samples do not all fit are left for later.
@@ -510,18 +670,27 @@ int64_t CpuTrainer::marchBatch(Batch& b, int64_t rays, int64_t max) const {
       rays,
       [&](int64_t r) {
         const int64_t o = b.offset[r];
-        march<true>(&b.origin[3 * r], &b.dir[3 * r], b.t_start[r], b.count[r], &b.unit[3 * o],
-                    &b.t[o], &b.dt[o]);
+        march<true>(&b.origin[3 * r], &b.dir[3 * r], b.t_start[r], b.count[r], b.step[r],
+                    &b.unit[3 * o], &b.t[o], &b.dt[o]);
         for (int64_t s = o; s < b.offset[r + 1]; ++s) b.ray[s] = int(r);
       },
       64);
   return rays;
 }
 
+void CpuTrainer::encodeLevel(int level, const float* unit, int64_t n, float* out) const {
+  if (level < active_levels_) {
+    encoding_.forwardLevel(level, unit, n, out);
+    return;
+  }
+  const int dims = encoding_.outputDims(), F = encoding_.features();
+  for (int64_t s = 0; s < n; ++s)
+    for (int f = 0; f < F; ++f) out[s * dims + level * F + f] = 0.f;
+}
+
 void CpuTrainer::forwardDensity(Batch& b, int64_t samples) const {
-  parallelFor(encoding_.levels(), [&](int64_t l) {
-    encoding_.forwardLevel(int(l), b.unit.data(), samples, b.enc.data());
-  });
+  parallelFor(encoding_.levels(),
+              [&](int64_t l) { encodeLevel(int(l), b.unit.data(), samples, b.enc.data()); });
   densityMlp(b, samples);
 }
 
@@ -530,7 +699,7 @@ void CpuTrainer::densityMlp(Batch& b, int64_t samples) const {
   parallelFor(blocks, [&](int64_t k) {
     const int64_t s0 = k * kBlock, n = std::min<int64_t>(kBlock, samples - s0);
     density_mlp_.forward(b.enc.middleCols(s0, n), b.geo.middleCols(s0, n), int(n), b.dws[k]);
-    for (int64_t s = s0; s < s0 + n; ++s) b.sigma[s] = truncExp(b.geo(0, s));
+    for (int64_t s = s0; s < s0 + n; ++s) b.sigma[s] = truncExp(b.geo(0, s) + log_density_offset_);
   });
 }
 
@@ -583,14 +752,15 @@ void CpuTrainer::forwardColor(Batch& b, int64_t compacted) const {
 }
 
 void CpuTrainer::composite(Batch& b, int64_t rays) const {
-  float bg[3];
-  for (int a = 0; a < 3; ++a) bg[a] = sigmoid(background_[a]);
   parallelFor(
       rays,
       [&](int64_t r) {
         const int64_t s0 = b.offset[r], j0 = b.kept_offset[r];
-        b.t_end[r] = compositeRay(&b.sigma[s0], &b.dt[s0], b.col_out.data() + 3 * j0, b.kept[r], bg,
-                                  &b.color[3 * r]);
+        EnvironmentMap::texels(&b.dir[3 * r], &b.bg_index[4 * r], &b.bg_weight[4 * r]);
+        background_.colour(&b.bg_index[4 * r], &b.bg_weight[4 * r], &b.bg[3 * r],
+                           &b.bg_slope[3 * r]);
+        b.t_end[r] = compositeRay(&b.sigma[s0], &b.dt[s0], b.col_out.data() + 3 * j0, b.kept[r],
+                                  &b.bg[3 * r], &b.color[3 * r]);
       },
       64);
 }
@@ -616,16 +786,15 @@ void CpuTrainer::makeRays(int64_t rays) {
         }
         sphericalHarmonics16(d.x(), d.y(), d.z(), &batch_.sh[16 * r]);
         batch_.frame[r] = f;
-        batch_.t_start[r] = float(config_.near_m) + rng.uniform() * dt0_;
+        batch_.t_start[r] = rayStart(o.data(), d.data()) + rng.uniform() * dt0_;
       },
       64);
 }
 
 double CpuTrainer::backward(int64_t rays, int64_t compacted) {
   Batch& b = batch_;
-  Eigen::Vector3f bg;
-  for (int a = 0; a < 3; ++a) bg[a] = sigmoid(background_[a]);
   const float scale = 2.f / (3.f * float(rays));
+  const float distortion_scale = float(config_.distortion_weight) / float(rays);
   // Compositing: C = sum_i T_i alpha_i c_i + T_end bg with alpha_i = 1 - exp(-sigma_i dt_i).
   // dC/dc_i = w_i; dC/dsigma_i = dt_i (T_{i+1} c_i - S_i), S_i the colour composited behind i.
   parallelFor(
@@ -645,13 +814,15 @@ double CpuTrainer::backward(int64_t rays, int64_t compacted) {
         float* d_rgb = b.d_col_out.data() + 3 * j0;
         const float* rgb = b.col_out.data() + 3 * j0;
         compositeRayBackward(&b.sigma[s0], &b.dt[s0], rgb, n, C, g, &b.d_sigma[j0], d_rgb);
+        if (distortion_scale > 0)
+          distortionLoss(&b.sigma[s0], &b.dt[s0], &b.t[s0], n, distortion_scale, &b.d_sigma[j0]);
         for (int64_t i = 0; i < n; ++i) {
           // Through the sigmoid of the colour and the exponential of the density.
           for (int a = 0; a < 3; ++a) d_rgb[3 * i + a] *= rgb[3 * i + a] * (1 - rgb[3 * i + a]);
           b.d_sigma[j0 + i] *= b.sigma[s0 + i];
         }
         const float T = b.t_end[r];
-        for (int a = 0; a < 3; ++a) b.bg_grad[3 * r + a] = T * g[a] * bg[a] * (1 - bg[a]);
+        for (int a = 0; a < 3; ++a) b.bg_grad[3 * r + a] = T * g[a] * b.bg_slope[3 * r + a];
       },
       64);
 
@@ -692,6 +863,7 @@ void CpuTrainer::applyUpdates(int64_t rays, int64_t compacted, double lr) {
   const auto hash_start = std::chrono::steady_clock::now();
   parallelFor(levels, [&](int64_t l) {
     touched_[l].clear();
+    if (l >= active_levels_) return;  // not yet trained (coarse to fine)
     encoding_.backwardLevel(int(l), b.unit_c.data(), compacted, b.d_enc.data(), hash_grad_.data(),
                             touched_bits_[l].data(), &touched_[l],
                             poses ? &b.d_xyz[size_t(l) * 3 * compacted] : nullptr);
@@ -711,24 +883,30 @@ void CpuTrainer::applyUpdates(int64_t rays, int64_t compacted, double lr) {
       mlp_adam_[wi].update(w.data(), mlp_grad_[wi].data(), w.size(), mlp, lr, step);
       ++wi;
     }
-  float bg_grad[3] = {0, 0, 0};
+  std::fill(background_.grad.begin(), background_.grad.end(), 0.f);
   for (int64_t r = 0; r < rays; ++r)
-    for (int a = 0; a < 3; ++a) bg_grad[a] += b.bg_grad[3 * r + a];
-  background_adam_.update(background_.data(), bg_grad, 3, adam, lr, step);
+    for (int k = 0; k < 4; ++k) {
+      float* g = &background_.grad[3 * b.bg_index[4 * r + k]];
+      for (int a = 0; a < 3; ++a) g[a] += b.bg_weight[4 * r + k] * b.bg_grad[3 * r + a];
+    }
+  background_.adam.update(background_.logits.data(), background_.grad.data(),
+                          int64_t(background_.logits.size()), adam, lr, step);
 
   stats_.seconds_hash_backward += std::chrono::duration<double>(hash_end - hash_start).count();
   if (!poses) return;
   // Camera poses: x = o + t d, so dL/do = sum dL/dx and dL/dd = sum t dL/dx over a ray's
   // samples; a right-multiplied correction exp(w) and v in the camera frame then gives
   // dL/dw = d_cam x (R^T dL/dd) and dL/dv = R^T dL/do.
-  const float inv_side = 1.f / float(box_.side_m);
+  // In the foreground cube d(unit)/dx = 1 / (2 side); the contracted outside is left out.
+  const float inv_side = 0.5f / float(box_.side_m);
   parallelFor(
       rays,
       [&](int64_t r) {
         Eigen::Vector3f go = Eigen::Vector3f::Zero(), gd = Eigen::Vector3f::Zero();
         for (int64_t j = b.kept_offset[r]; j < b.kept_offset[r + 1]; ++j) {
+          if (!inForeground(&b.unit_c[3 * j])) continue;
           Eigen::Vector3f gx = Eigen::Vector3f::Zero();
-          for (int l = 0; l < levels; ++l)
+          for (int l = 0; l < active_levels_; ++l)
             gx += Eigen::Map<const Eigen::Vector3f>(&b.d_xyz[(size_t(l) * compacted + j) * 3]);
           gx *= inv_side;
           go += gx;
@@ -797,16 +975,26 @@ void CpuTrainer::step() {
     updateOccupancy(iteration_ <= 16 * interval && (k & (k - 1)) == 0);
   }
   stats_.seconds_occupancy += lap();
+  {
+    const int L = encoding_.levels();
+    const int start = std::clamp(config_.coarse_to_fine_start_levels, 1, L);
+    const double span = config_.coarse_to_fine_fraction * config_.iterations;
+    active_levels_ =
+        start >= L || span <= 0
+            ? L
+            : std::min(L, start + int(double(L - start) * double(iteration_) / span));
+  }
   const double lr = config_.learning_rate *
                     std::pow(config_.final_learning_rate_fraction,
                              double(iteration_) / double(std::max(1, config_.iterations)));
   int64_t rays = std::min<int64_t>(rays_per_batch_, batch_.ray_capacity);
   makeRays(rays);
-  rays = marchBatch(batch_, rays, config_.max_samples_per_ray);
+  rays = marchBatch(batch_, rays, config_.max_samples_per_ray, dt0_,
+                    config_.target_samples_per_ray);
   const int64_t samples = batch_.offset[rays];
   stats_.seconds_march += lap();
   parallelFor(encoding_.levels(), [&](int64_t l) {
-    encoding_.forwardLevel(int(l), batch_.unit.data(), samples, batch_.enc.data());
+    encodeLevel(int(l), batch_.unit.data(), samples, batch_.enc.data());
   });
   stats_.seconds_encode += lap();
   densityMlp(batch_, samples);
@@ -843,15 +1031,13 @@ void CpuTrainer::step() {
 void CpuTrainer::density(const float* xyz, int64_t n, float* sigma) const {
   constexpr int64_t kSpan = 64 * kBlock;
   const int64_t spans = (n + kSpan - 1) / kSpan;
-  const float inv_side = 1.f / float(box_.side_m);
   parallelFor(spans, [&](int64_t sp) {
     Mlp::Workspace ws = density_mlp_.makeWorkspace(kBlock);
     MatrixXf enc(encoding_.outputDims(), kBlock), out(density_mlp_.outputs(), kBlock);
     std::vector<float> unit(3 * kBlock);
     for (int64_t s0 = sp * kSpan; s0 < std::min(n, (sp + 1) * kSpan); s0 += kBlock) {
       const int64_t m = std::min<int64_t>(kBlock, n - s0);
-      for (int64_t i = 0; i < 3 * m; ++i)
-        unit[i] = (xyz[3 * s0 + i] - float(box_.min_m[i % 3])) * inv_side;
+      for (int64_t i = 0; i < m; ++i) toUnit(xyz + 3 * (s0 + i), &unit[3 * i]);
       densityBlock(unit.data(), m, sigma + s0, ws, enc, out);
     }
   });
@@ -866,10 +1052,12 @@ void CpuTrainer::render(const float* origins, const float* directions, int64_t n
   Batch b;
   b.allocate(capacity / kRound, capacity, density_mlp_, color_mlp_, encoding_.outputDims(),
              encoding_.levels(), false);
-  Eigen::Vector3f bg;
-  for (int a = 0; a < 3; ++a) bg[a] = sigmoid(background_[a]);
   const float stop = float(config_.transmittance_stop);
-  std::vector<float> T(n, 1.f), t_next(n, float(config_.near_m)), c(3 * n, 0.f);
+  std::vector<float> T(n, 1.f), t_next(n), c(3 * n, 0.f);
+  for (int64_t i = 0; i < n; ++i) {
+    const Eigen::Vector3f d = Eigen::Map<const Eigen::Vector3f>(directions + 3 * i).normalized();
+    t_next[i] = rayStart(origins + 3 * i, d.data());
+  }
   std::vector<float> dep(n, std::numeric_limits<float>::infinity());
   std::vector<int64_t> alive(n);
   std::iota(alive.begin(), alive.end(), 0);
@@ -887,7 +1075,7 @@ void CpuTrainer::render(const float* origins, const float* directions, int64_t n
         sphericalHarmonics16(d.x(), d.y(), d.z(), &b.sh[16 * r]);
         b.t_start[r] = t_next[id];
       }
-      const int64_t rays = marchBatch(b, group, kRound);
+      const int64_t rays = marchBatch(b, group, kRound, dt0_);
       forwardDensity(b, b.offset[rays]);
       // Every marched sample is kept: the transmittance carried from earlier rounds decides.
       b.kept_offset[0] = 0;
@@ -921,6 +1109,11 @@ void CpuTrainer::render(const float* origins, const float* directions, int64_t n
     alive.swap(still);
   }
   for (int64_t i = 0; i < n; ++i) {
+    const Eigen::Vector3f d = Eigen::Map<const Eigen::Vector3f>(directions + 3 * i).normalized();
+    int32_t index[4];
+    float weight[4], bg[3];
+    EnvironmentMap::texels(d.data(), index, weight);
+    background_.colour(index, weight, bg, nullptr);
     for (int a = 0; a < 3; ++a) rgb[3 * i + a] = c[3 * i + a] + T[i] * bg[a];
     if (depth) depth[i] = dep[i];
   }

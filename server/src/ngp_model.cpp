@@ -280,6 +280,55 @@ void compositeRayBackward(const float* sigma, const float* dt, const float* rgb,
   }
 }
 
+float distortionLoss(const float* sigma, const float* dt, const float* t, int64_t n, float scale,
+                     float* d_sigma) {
+  // With W_<k and M_<k the sums of w_j and w_j m_j before sample k (W_>k, M_>k after it):
+  //   sum_ij w_i w_j |m_i - m_j| = 2 sum_i w_i (m_i W_<i - M_<i),
+  //   G_k = dL/dw_k = 2 (m_k W_<k - M_<k + M_>k - m_k W_>k) + 2/3 w_k dt_k,
+  //   dL/dsigma_k = dt_k (T_{k+1} G_k - sum_{i>k} G_i w_i)   (through w_i = T_i alpha_i).
+  // Three forward walks (totals; G and its weighted total; the gradient) keep it O(n) with no
+  // scratch memory. Each walk recomputes the weights the same way, so they agree exactly.
+  float T = 1.f, W = 0.f, M = 0.f, loss = 0.f;
+  for (int64_t i = 0; i < n; ++i) {
+    const float w = T * (1.f - std::exp(-sigma[i] * dt[i]));
+    const float m = t[i] + 0.5f * dt[i];
+    loss += 2.f * w * (m * W - M) + w * w * dt[i] / 3.f;
+    W += w;
+    M += w * m;
+    T -= w;
+  }
+  if (!d_sigma) return loss;
+  const float W_total = W, M_total = M;
+  auto G = [&](float w, float m, float dt_k, float W_before, float M_before) {
+    const float W_after = W_total - W_before - w, M_after = M_total - M_before - w * m;
+    return 2.f * (m * W_before - M_before + M_after - m * W_after) + 2.f / 3.f * w * dt_k;
+  };
+  float GW_total = 0.f;
+  T = 1.f, W = 0.f, M = 0.f;
+  for (int64_t i = 0; i < n; ++i) {
+    const float w = T * (1.f - std::exp(-sigma[i] * dt[i]));
+    const float m = t[i] + 0.5f * dt[i];
+    GW_total += G(w, m, dt[i], W, M) * w;
+    W += w;
+    M += w * m;
+    T -= w;
+  }
+  float GW_upto = 0.f;
+  T = 1.f, W = 0.f, M = 0.f;
+  for (int64_t k = 0; k < n; ++k) {
+    const float w = T * (1.f - std::exp(-sigma[k] * dt[k]));
+    const float m = t[k] + 0.5f * dt[k];
+    const float g = G(w, m, dt[k], W, M);
+    GW_upto += g * w;
+    const float T_next = T - w;
+    d_sigma[k] += scale * dt[k] * (T_next * g - (GW_total - GW_upto));
+    W += w;
+    M += w * m;
+    T = T_next;
+  }
+  return loss;
+}
+
 void sphericalHarmonics16(float x, float y, float z, float* o) {
   const float xx = x * x, yy = y * y, zz = z * z, xy = x * y, yz = y * z, xz = x * z;
   o[0] = 0.28209479177f;

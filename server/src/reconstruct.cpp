@@ -113,8 +113,11 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
       done = it + 1;
       if (it % 10 == 0 || it + 1 == o.trainer.iterations) {
         char status[160];
-        std::snprintf(status, sizeof status, "loss %.5f  psnr %.2f dB  %d rays  %.0f k samples/s",
-                      s.loss_ema, s.psnr, s.rays, s.samples_per_second / 1e3);
+        std::snprintf(status, sizeof status,
+                      "loss %.5f  psnr %.2f dB  %d rays x %.0f samples  occupied %.1f%%  %.0f k "
+                      "samples/s",
+                      s.loss_ema, s.psnr, s.rays, double(s.samples) / std::max(1, s.rays),
+                      100 * s.occupied_share, s.samples_per_second / 1e3);
         progress.setStatus(status);
       }
       progress.set(done);

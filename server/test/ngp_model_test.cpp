@@ -203,6 +203,56 @@ TEST(Compositing, GradientsMatchFiniteDifferences) {
   }
 }
 
+TEST(DistortionLoss, GradientsMatchFiniteDifferences) {
+  const int n = 16;
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<float> u(0.f, 1.f);
+  std::vector<double> sigma(n), dt(n), t(n);
+  double at = 0.3;
+  for (int i = 0; i < n; ++i) {
+    sigma[i] = 20.0 + 300.0 * u(rng);
+    dt[i] = 0.002 + 0.004 * u(rng);
+    t[i] = at;
+    at += dt[i] + (i == 7 ? 0.05 : 0.0);  // a gap, as after skipped empty cells
+  }
+  auto loss = [&](const std::vector<double>& s) {
+    // Straight from the definition, O(n^2), in double precision.
+    std::vector<double> w(n), m(n);
+    double T = 1;
+    for (int i = 0; i < n; ++i) {
+      w[i] = T * (1 - std::exp(-s[i] * dt[i]));
+      m[i] = t[i] + 0.5 * dt[i];
+      T -= w[i];
+    }
+    double L = 0;
+    for (int i = 0; i < n; ++i) {
+      for (int j = 0; j < n; ++j) L += w[i] * w[j] * std::abs(m[i] - m[j]);
+      L += w[i] * w[i] * dt[i] / 3;
+    }
+    return L;
+  };
+  std::vector<float> sf(sigma.begin(), sigma.end()), dtf(dt.begin(), dt.end()),
+      tf(t.begin(), t.end()), d_sigma(n, 0.5f);
+  const float scale = 2.f;
+  const float L = distortionLoss(sf.data(), dtf.data(), tf.data(), n, scale, d_sigma.data());
+  EXPECT_NEAR(L, loss(sigma), 1e-6);
+  EXPECT_GT(L, 0.f);
+  for (int i = 0; i < n; ++i) {
+    std::vector<double> s = sigma;
+    const double h = 1e-3;
+    s[i] = sigma[i] + h;
+    const double up = loss(s);
+    s[i] = sigma[i] - h;
+    const double down = loss(s);
+    // d_sigma started at 0.5: the gradient is added, scaled.
+    EXPECT_NEAR(d_sigma[i] - 0.5f, scale * (up - down) / (2 * h), 1e-6) << "sigma " << i;
+  }
+  // One opaque sample carries all the weight: nothing left to move.
+  const float one_s = 1e5f, one_dt = 0.01f, one_t = 0.5f;
+  float d_one = 0;
+  EXPECT_NEAR(distortionLoss(&one_s, &one_dt, &one_t, 1, 1.f, &d_one), one_dt / 3, 1e-7);
+}
+
 TrainerConfig tinyConfig() {
   TrainerConfig c;
   c.hash.levels = 8;

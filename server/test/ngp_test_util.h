@@ -31,7 +31,7 @@ inline std::filesystem::path renderSphereScan(const std::string& name, int views
   o.views = views;
   o.trajectory = "orbit";
   o.camera = CameraIntrinsics::fromFov(width, height, 60.0);
-  o.render.samples_per_pixel = 1;
+  o.render.samples_per_pixel = 16;  // the wood texture aliases badly at one sample
   sim::renderScan(sphereScene(), o, dir);
   return dir / "transforms.json";
 }

@@ -21,8 +21,8 @@ struct HashEncodingConfig {
   int levels = 16;                  ///< L
   int features_per_level = 2;       ///< F
   int log2_table_size = 19;         ///< T = 2^19 entries per level (instant-ngp's NeRF default)
-  double base_resolution = 16;      ///< N_min, cells across the unit cube at the coarsest level
-  double finest_resolution = 2048;  ///< N_max at the finest level
+  double base_resolution = 32;      ///< N_min across the encoding cube (the foreground is half of it)
+  double finest_resolution = 4096;  ///< N_max (so 2048 across the foreground cube)
   std::string validate() const;
 };
 
@@ -115,6 +115,13 @@ float compositeRay(const float* sigma, const float* dt, const float* rgb, int64_
 /// dC/dsigma_i = dt_i (T_{i+1} c_i - S_i), S_i the colour composited behind sample i.
 void compositeRayBackward(const float* sigma, const float* dt, const float* rgb, int64_t n,
                           const float* color, const float* g, float* d_sigma, float* d_rgb);
+
+/// The distortion loss of Mip-NeRF 360 on one ray, with t in metres:
+/// L = sum_ij w_i w_j |m_i - m_j| + 1/3 sum_i w_i^2 dt_i, w_i = T_i alpha_i and m_i = t_i + dt_i / 2
+/// the middle of sample i. It is small only when a ray's weight sits in one short stretch, so it
+/// drives haze out of free space. Returns L and adds scale * dL/dsigma_i to d_sigma (O(n)).
+float distortionLoss(const float* sigma, const float* dt, const float* t, int64_t n, float scale,
+                     float* d_sigma);
 
 /// Real spherical harmonics up to degree 4 (16 values) of a unit direction.
 void sphericalHarmonics16(float x, float y, float z, float* out);

@@ -27,9 +27,13 @@ struct TrainerConfig {
   int iterations = 2000;            // about 7 minutes on 2 cores at the default batch
   int samples_per_batch = 1 << 16;  ///< rays per batch adapt to hold about this many samples
   int max_samples_per_ray = 1024;
+  int target_samples_per_ray = 48;  ///< longer foreground steps on rays that would take more (0: off)
   double learning_rate = 1e-2;
   double final_learning_rate_fraction = 0.1;  ///< exponential decay to this share by the end
   double mlp_weight_decay = 1e-6;
+  int coarse_to_fine_start_levels = 4;   ///< hash levels trained from the start (all: off)
+  double coarse_to_fine_fraction = 0.5;  ///< share of the iterations until every level is on
+  double distortion_weight = 0;  ///< of Mip-NeRF 360's distortion loss (1/m), against haze
 
   // Occupancy grid: cascades of res^3 cells, cascade c covers 2^c times the foreground cube.
   int occupancy_resolution = 128;
@@ -37,11 +41,15 @@ struct TrainerConfig {
   int occupancy_interval = 16;               ///< steps between updates
   int occupancy_cells_per_update = 1 << 17;  ///< uniform cells, plus as many occupied ones
   double occupancy_decay = 0.95;
+  double occupancy_warmup_fraction = 0.3;  ///< share of the iterations before cells are skipped
   double occupancy_opacity = 0.01;  ///< a cell is skipped when one step through it is this clear
 
   // Ray marching.
   double near_m = 0.1;              ///< nothing closer to the camera is modelled
+  double initial_density = 1.0;     ///< 1/m, of the untrained field
+  bool start_at_foreground = true;  ///< rays start where they enter the foreground cube
   double cone_angle = 1.0 / 256.0;  ///< step growth with distance, outside the foreground cube
+  double outer_step_cells = 4.0;    ///< smallest step outside the foreground cube, in cells
   double transmittance_stop = 1e-4;
 
   // Per-frame pose refinement (se(3) correction in the camera frame).
