@@ -136,7 +136,7 @@ Runner addDemoCommand(CLI::App& app) {
     std::string out = "out/demo";
     int views = 0;  // all the planner keeps
     std::string size = "640x480";
-    int iterations = 1000;
+    int iterations = 2000;
     int samples_per_batch = 0;
     int goals = 3;
     int pairs = 20;

@@ -3,7 +3,6 @@
 
 #include <gtest/gtest.h>
 
-#include <cstdlib>
 #include <fstream>
 
 #include "ngp_test_util.h"
@@ -33,20 +32,6 @@ TEST(Reconstruction, TexturedSphereRadiusWithin3mm) {
   o.trainer.samples_per_batch = 1 << 14;
   o.esdf_voxel_m = 0.002;
   o.holdout_every = 10;
-  if (const char* e = std::getenv("EXP_ITER")) o.trainer.iterations = std::atoi(e);
-  if (const char* e = std::getenv("EXP_BATCH")) o.trainer.samples_per_batch = std::atoi(e);
-  if (std::getenv("EXP_NOPOSE")) o.trainer.refine_poses = false;
-  if (const char* e = std::getenv("EXP_OCCW")) o.trainer.occupancy_warmup_fraction = std::atof(e);
-  if (const char* e = std::getenv("EXP_C2F")) o.trainer.coarse_to_fine_start_levels = std::atoi(e);
-  if (const char* e = std::getenv("EXP_C2FF")) o.trainer.coarse_to_fine_fraction = std::atof(e);
-  if (std::getenv("EXP_NOSTART")) o.trainer.start_at_foreground = false;
-  if (const char* e = std::getenv("EXP_THR")) o.extraction.density_threshold = std::atof(e);
-  if (const char* e = std::getenv("EXP_LR")) o.trainer.learning_rate = std::atof(e);
-  if (const char* e = std::getenv("EXP_TARGET")) o.trainer.target_samples_per_ray = std::atoi(e);
-  if (const char* e = std::getenv("EXP_DIST")) o.trainer.distortion_weight = std::atof(e);
-  if (const char* e = std::getenv("EXP_INIT")) o.trainer.initial_density = std::atof(e);
-  if (const char* e = std::getenv("EXP_OUTER")) o.trainer.outer_step_cells = std::atof(e);
-  if (const char* e = std::getenv("EXP_CASCADES")) o.trainer.cascades = std::atoi(e);
   const auto out = std::filesystem::temp_directory_path() / "ngpmpc_sphere_out";
   std::filesystem::remove_all(out);
   const nlohmann::json report = reconstruct(scan, o, out);
@@ -61,12 +46,6 @@ TEST(Reconstruction, TexturedSphereRadiusWithin3mm) {
 
   const DenseGrid esdf = readEsdf(out / "esdf.vdb");
   const Eigen::Vector3d centre(0.5, 0.0, 0.05);
-  if (std::getenv("EXP_PROFILE")) {
-    for (double z = -0.02; z <= 0.15; z += 0.01)
-      std::printf("esdf(0.5, 0, %.2f) = %.3f   esdf(%.2f, 0, 0.05) = %.3f\n", z,
-                  esdf.sample(Eigen::Vector3d(0.5, 0, z)), 0.5 + 2 * (z - 0.05),
-                  esdf.sample(Eigen::Vector3d(0.5 + 2 * (z - 0.05), 0, 0.05)));
-  }
   EXPECT_LT(esdf.sample(centre), -0.03f);  // the inside is solid
   double sum = 0;
   int n = 0;

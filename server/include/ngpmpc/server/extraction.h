@@ -25,7 +25,7 @@ void writePly(const std::filesystem::path& path, const Mesh& mesh);
 struct ExtractionOptions {
   double mesh_voxel_m = 0.002;  ///< density sampling for marching cubes
   double density_threshold =
-      10.0;                      ///< surface density (1/m): above is solid (by ngp_threshold_sweep)
+      30.0;                      ///< surface density (1/m): above is solid (by ngp_threshold_sweep)
   bool unobserved_free = false;  ///< space no camera saw is occupied unless this is set
   double margin_m = 0.02;        ///< density grid beyond the ESDF grid and workspace
 };
