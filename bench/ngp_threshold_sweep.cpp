@@ -7,6 +7,7 @@
 #include <cmath>
 #include <cstdlib>
 #include <filesystem>
+#include <string>
 #include <vector>
 
 #include "bench_util.h"
@@ -76,25 +77,34 @@ int main(int argc, char** argv) {
   const sim::GroundTruth gt(scene);
   const DenseGrid truth = gt.evaluate(spec, nullptr);
   std::printf(
-      "| threshold (1/m) | collision_pct | misclassification_pct | mean_l1_cm | max_l1_cm |\n");
-  std::printf("| --- | --- | --- | --- | --- |\n");
-  for (double thr : thresholds) {
+      "| threshold (1/m) | collision_pct | misclassification_pct | mean_l1_cm | max_l1_cm | "
+      "unobserved |\n");
+  std::printf("| --- | --- | --- | --- | --- | --- |\n");
+  // NGP_SWEEP_UNOBSERVED=both also scores every threshold with unobserved space free.
+  const char* unobserved = std::getenv("NGP_SWEEP_UNOBSERVED");
+  const bool both = unobserved && std::string(unobserved) == "both";
+  for (int run = 0; run < (both ? 2 : 1) * int(thresholds.size()); ++run) {
+    const double thr = thresholds[size_t(run) % thresholds.size()];
     server::ExtractionOptions eo;
     eo.density_threshold = thr;
+    eo.unobserved_free = run >= int(thresholds.size());
     const server::ExtractionResult r =
         server::extractGeometry(*trainer, camera, trainer->refinedPoses(), spec, ws, eo);
     const sim::EsdfMetrics m = sim::computeEsdfMetrics(truth, r.esdf);
     if (plots) {
       std::filesystem::create_directories(plots);
       for (double z : {0.01, 0.07})
-        sim::plotSdfSlice(
-            gt, r.esdf,
-            std::filesystem::path(plots) / ("slice_" + std::to_string(int(thr)) + "_" +
-                                            std::to_string(int(z * 100)) + "cm.png"),
-            z);
+        sim::plotSdfSlice(gt, r.esdf,
+                          std::filesystem::path(plots) / ("slice_" + std::to_string(int(thr)) +
+                                                          (eo.unobserved_free ? "_free_" : "_") +
+                                                          std::to_string(int(z * 100)) + "cm.png"),
+                          z);
     }
-    std::printf("| %.1f | %.3f | %.3f | %.3f | %.3f |\n", thr, m.collision_pct,
-                m.misclassification_pct, m.mean_l1_cm, m.max_l1_cm);
+    std::printf(
+        "| %.1f%s | %.3f | %.3f | %.3f | %.3f | %.2f %% |\n", thr,
+        eo.unobserved_free ? " (unobserved free)" : "", m.collision_pct, m.misclassification_pct,
+        m.mean_l1_cm, m.max_l1_cm,
+        100.0 * double(r.unobserved_voxels) / double(std::max<int64_t>(1, r.density_voxels)));
     std::fflush(stdout);
   }
   return 0;
