@@ -18,6 +18,11 @@ std::string ScanPlanOptions::validate() const {
   if (std::string e = intrinsics.validate(); !e.empty()) return "intrinsics: " + e;
   if (azimuths < 1 || azimuths > 360)
     return "azimuths must be within [1, 360], got " + std::to_string(azimuths);
+  if (edge_views < 0 || edge_views > 64) return "edge_views must be in [0, 64]";
+  if (!(edge_share >= 0) || edge_share > 1) return "edge_share must be in [0, 1]";
+  if (!(edge_elevation_deg > 0) || edge_elevation_deg > 90)
+    return "edge_elevation_deg must be within (0, 90]";
+  if (!(edge_distance_m > 0) || edge_distance_m > 2) return "edge_distance_m must be in (0, 2]";
   if (elevations_deg.empty() || distances_m.empty() || rolls_deg.empty())
     return "elevations_deg, distances_m and rolls_deg must not be empty";
   for (double e : elevations_deg)
@@ -95,6 +100,27 @@ ScanPlan planScan(const RobotModel& model, const Eigen::AlignedBox3d& ws, double
   ScanPlan plan;
   std::vector<ScanView> found;
   uint64_t ik_seed = o.seed;
+  auto tryView = [&](const Eigen::Vector3d& eye, const Eigen::Vector3d& look) {
+    ++plan.candidates;
+    for (double roll : o.rolls_deg) {
+      Eigen::Isometry3d T_cam = lookAt(eye, look);
+      T_cam.linear() =
+          T_cam.linear() *
+          Eigen::AngleAxisd(roll * M_PI / 180, Eigen::Vector3d::UnitZ()).toRotationMatrix();
+      const Eigen::Isometry3d T_tcp = T_cam * T_camera_tcp;
+      IkOptions ik;
+      ik.seed = ik_seed++;
+      ik.restarts = 6;
+      const auto q = solveIk(model, T_tcp, q_start, ik, [&](const Eigen::VectorXd& c) {
+        return priorClearance(model, ws, table_top_z, c) >= o.buffer_m;
+      });
+      if (q) {
+        found.push_back({T_cam, T_tcp, *q});
+        return;
+      }
+    }
+    ++plan.unreachable;
+  };
   for (double d : o.distances_m)
     for (double elevation : o.elevations_deg)
       for (int a = 0; a < o.azimuths; ++a) {
@@ -102,32 +128,26 @@ ScanPlan planScan(const RobotModel& model, const Eigen::AlignedBox3d& ws, double
         // The rings at 80+ degrees bunch up: fewer azimuths there.
         const int ring = std::max(1, int(std::lround(o.azimuths * std::cos(el) * 1.5)));
         if (a >= std::min(o.azimuths, ring)) continue;
-        ++plan.candidates;
         const double az = 2 * M_PI * (a + 0.5 * (elevation / 15.0)) / std::min(o.azimuths, ring);
-        const Eigen::Vector3d eye =
-            target + d * Eigen::Vector3d(std::cos(el) * std::cos(az), std::cos(el) * std::sin(az),
-                                         std::sin(el));
-        bool ok = false;
-        for (double roll : o.rolls_deg) {
-          Eigen::Isometry3d T_cam = lookAt(eye, target);
-          T_cam.linear() =
-              T_cam.linear() *
-              Eigen::AngleAxisd(roll * M_PI / 180, Eigen::Vector3d::UnitZ()).toRotationMatrix();
-          const Eigen::Isometry3d T_tcp = T_cam * T_camera_tcp;
-          IkOptions ik;
-          ik.seed = ik_seed++;
-          ik.restarts = 6;
-          const auto q = solveIk(model, T_tcp, q_start, ik, [&](const Eigen::VectorXd& c) {
-            return priorClearance(model, ws, table_top_z, c) >= o.buffer_m;
-          });
-          if (q) {
-            found.push_back({T_cam, T_tcp, *q});
-            ok = true;
-            break;
-          }
-        }
-        plan.unreachable += !ok;
+        tryView(target + d * Eigen::Vector3d(std::cos(el) * std::cos(az),
+                                             std::cos(el) * std::sin(az), std::sin(el)),
+                target);
       }
+  // Views of the workspace's border: from the centre's views the edges are seen only at the
+  // image's border and past the objects, and space no camera saw counts as occupied.
+  if (o.edge_views > 0) {
+    const double el = o.edge_elevation_deg * M_PI / 180;
+    const Eigen::Vector2d half = 0.5 * ws.sizes().head<2>();
+    for (int a = 0; a < o.edge_views; ++a) {
+      const double az = 2 * M_PI * (a + 0.5) / o.edge_views;
+      const Eigen::Vector3d look =
+          target +
+          o.edge_share * Eigen::Vector3d(half.x() * std::cos(az), half.y() * std::sin(az), 0.0);
+      tryView(look + o.edge_distance_m * Eigen::Vector3d(std::cos(el) * std::cos(az),
+                                                         std::cos(el) * std::sin(az), std::sin(el)),
+              look);
+    }
+  }
   // A short tour: nearest neighbour in joint space from the start.
   Eigen::VectorXd at = q_start;
   std::vector<bool> used(found.size(), false);

@@ -1,11 +1,11 @@
 #pragma once
 // Scan viewpoints for the wrist camera: candidate camera poses on a cap above the workspace
 // (rings of elevation and azimuth at two distances, each looking at the workspace's lower
-// centre), kept when inverse kinematics reaches them with every robot sphere clear of a
-// conservative prior (everything below the table top, and the whole workspace box, counted as
-// occupied: the scene is not known yet), ordered into a short tour in joint space. Coverage is
-// the share of workspace cells that at least `min_views_per_cell` views see (inside the image,
-// within the depth range; occlusion is unknown before the scan).
+// centre, plus one ring looking at the border from above), kept when inverse kinematics reaches
+// them with every robot sphere clear of a conservative prior (everything below the table top, and
+// the whole workspace box, counted as occupied: the scene is not known yet), ordered into a short
+// tour in joint space. Coverage is the share of workspace cells that at least `min_views_per_cell`
+// views see (inside the image, within the depth range; occlusion is unknown before the scan).
 
 #include <Eigen/Geometry>
 #include <string>
@@ -24,6 +24,12 @@ struct ScanPlanOptions {
   std::vector<double> elevations_deg = {35, 50, 65, 80};
   std::vector<double> distances_m = {0.40, 0.55};     ///< camera to its look-at point
   std::vector<double> rolls_deg = {0, 30, -30, 180};  ///< about the optical axis, tried in turn
+  /// One more ring of views, each looking at a point edge_share of the way from the centre to
+  /// the workspace's border on its own side, from above it.
+  int edge_views = 16;
+  double edge_share = 0.7;
+  double edge_elevation_deg = 60;
+  double edge_distance_m = 0.40;
   double min_depth_m = 0.1, max_depth_m = 1.5;
   double buffer_m = 0.02;  ///< robot spheres from the prior
   double cell_m = 0.02;    ///< coverage grid
