@@ -74,7 +74,7 @@ struct EnvironmentMap {
 
   // The four texels around direction d and their weights.
   static void texels(const float* d, int32_t* index, float* weight) {
-    const float phi = std::atan2(d[1], d[0]);                   // [-pi, pi]
+    const float phi = std::atan2(d[1], d[0]);                    // [-pi, pi]
     const float theta = std::acos(std::clamp(d[2], -1.f, 1.f));  // [0, pi]
     const float u = (phi + float(M_PI)) * (kWidth / (2 * float(M_PI))) - 0.5f;
     const float v = std::clamp(theta * (kHeight / float(M_PI)) - 0.5f, 0.f, kHeight - 1.f);
@@ -131,8 +131,7 @@ std::string TrainerConfig::validate() const {
     return "distortion_weight must be in [0, 10]";
   if (!(initial_density > 0) || initial_density > 1e4)
     return "initial_density must be in (0, 10000] 1/m";
-  if (!(outer_step_cells >= 0) || outer_step_cells > 8)
-    return "outer_step_cells must be in [0, 8]";
+  if (!(outer_step_cells >= 0) || outer_step_cells > 8) return "outer_step_cells must be in [0, 8]";
   if (!(pose_learning_rate >= 0)) return "pose_learning_rate must be >= 0";
   return "";
 }
@@ -162,7 +161,8 @@ nlohmann::json TrainerConfig::toJson() const {
         {"warmup_fraction", occupancy_warmup_fraction}}},
       {"near_m", near_m},
       {"cone_angle", cone_angle},
-      {"coarse_to_fine", {{"start_levels", coarse_to_fine_start_levels}, {"fraction", coarse_to_fine_fraction}}},
+      {"coarse_to_fine",
+       {{"start_levels", coarse_to_fine_start_levels}, {"fraction", coarse_to_fine_fraction}}},
       {"start_at_foreground", start_at_foreground},
       {"distortion_weight", distortion_weight},
       {"initial_density", initial_density},
@@ -286,7 +286,8 @@ class CpuTrainer final : public RadianceFieldTrainer {
   float rayStart(const float* o, const float* d) const {
     const float near = float(config_.near_m);
     if (!config_.start_at_foreground) return near;
-    float t_in = -std::numeric_limits<float>::infinity(), t_out = std::numeric_limits<float>::infinity();
+    float t_in = -std::numeric_limits<float>::infinity(),
+          t_out = std::numeric_limits<float>::infinity();
     for (int a = 0; a < 3; ++a) {
       const float lo = centre_[a] - half0_ - o[a], hi = centre_[a] + half0_ - o[a];
       if (std::abs(d[a]) < 1e-9f) {
@@ -469,9 +470,8 @@ int64_t CpuTrainer::cellOf(const float* p, int c) const {
 }
 
 template <bool kWrite>
-int64_t CpuTrainer::march(const float* o, const float* d, float t_start, int64_t max,
-                          float dt_min, float* unit, float* t_out, float* dt_out,
-                          int64_t* foreground) const {
+int64_t CpuTrainer::march(const float* o, const float* d, float t_start, int64_t max, float dt_min,
+                          float* unit, float* t_out, float* dt_out, int64_t* foreground) const {
   int64_t n_fg = 0;
   const float sqrt3 = 1.7320508f;
   // A camera outside the outermost cascade starts where its ray enters it.
@@ -979,18 +979,17 @@ void CpuTrainer::step() {
     const int L = encoding_.levels();
     const int start = std::clamp(config_.coarse_to_fine_start_levels, 1, L);
     const double span = config_.coarse_to_fine_fraction * config_.iterations;
-    active_levels_ =
-        start >= L || span <= 0
-            ? L
-            : std::min(L, start + int(double(L - start) * double(iteration_) / span));
+    active_levels_ = start >= L || span <= 0
+                         ? L
+                         : std::min(L, start + int(double(L - start) * double(iteration_) / span));
   }
   const double lr = config_.learning_rate *
                     std::pow(config_.final_learning_rate_fraction,
                              double(iteration_) / double(std::max(1, config_.iterations)));
   int64_t rays = std::min<int64_t>(rays_per_batch_, batch_.ray_capacity);
   makeRays(rays);
-  rays = marchBatch(batch_, rays, config_.max_samples_per_ray, dt0_,
-                    config_.target_samples_per_ray);
+  rays =
+      marchBatch(batch_, rays, config_.max_samples_per_ray, dt0_, config_.target_samples_per_ray);
   const int64_t samples = batch_.offset[rays];
   stats_.seconds_march += lap();
   parallelFor(encoding_.levels(), [&](int64_t l) {

@@ -18,10 +18,10 @@ namespace ngpmpc::server {
 using MatrixXf = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic>;
 
 struct HashEncodingConfig {
-  int levels = 16;                  ///< L
-  int features_per_level = 2;       ///< F
-  int log2_table_size = 19;         ///< T = 2^19 entries per level (instant-ngp's NeRF default)
-  double base_resolution = 32;      ///< N_min across the encoding cube (the foreground is half of it)
+  int levels = 16;              ///< L
+  int features_per_level = 2;   ///< F
+  int log2_table_size = 19;     ///< T = 2^19 entries per level (instant-ngp's NeRF default)
+  double base_resolution = 32;  ///< N_min across the encoding cube (the foreground is half of it)
   double finest_resolution = 4096;  ///< N_max (so 2048 across the foreground cube)
   std::string validate() const;
 };
@@ -117,8 +117,8 @@ void compositeRayBackward(const float* sigma, const float* dt, const float* rgb,
                           const float* color, const float* g, float* d_sigma, float* d_rgb);
 
 /// The distortion loss of Mip-NeRF 360 on one ray, with t in metres:
-/// L = sum_ij w_i w_j |m_i - m_j| + 1/3 sum_i w_i^2 dt_i, w_i = T_i alpha_i and m_i = t_i + dt_i / 2
-/// the middle of sample i. It is small only when a ray's weight sits in one short stretch, so it
+/// L = sum_ij w_i w_j |m_i - m_j| + 1/3 sum_i w_i^2 dt_i, w_i = T_i alpha_i and m_i = t_i + dt_i /
+/// 2 the middle of sample i. It is small only when a ray's weight sits in one short stretch, so it
 /// drives haze out of free space. Returns L and adds scale * dL/dsigma_i to d_sigma (O(n)).
 float distortionLoss(const float* sigma, const float* dt, const float* t, int64_t n, float scale,
                      float* d_sigma);

@@ -27,13 +27,14 @@ struct TrainerConfig {
   int iterations = 2000;            // about 7 minutes on 2 cores at the default batch
   int samples_per_batch = 1 << 16;  ///< rays per batch adapt to hold about this many samples
   int max_samples_per_ray = 1024;
-  int target_samples_per_ray = 48;  ///< longer foreground steps on rays that would take more (0: off)
+  int target_samples_per_ray =
+      48;  ///< longer foreground steps on rays that would take more (0: off)
   double learning_rate = 1e-2;
   double final_learning_rate_fraction = 0.1;  ///< exponential decay to this share by the end
   double mlp_weight_decay = 1e-6;
   int coarse_to_fine_start_levels = 4;   ///< hash levels trained from the start (all: off)
   double coarse_to_fine_fraction = 0.5;  ///< share of the iterations until every level is on
-  double distortion_weight = 0;  ///< of Mip-NeRF 360's distortion loss (1/m), against haze
+  double distortion_weight = 0;          ///< of Mip-NeRF 360's distortion loss (1/m), against haze
 
   // Occupancy grid: cascades of res^3 cells, cascade c covers 2^c times the foreground cube.
   int occupancy_resolution = 128;
