@@ -3,6 +3,8 @@
 // the Table I metrics against the exact ground truth.
 //
 //   ngp_threshold_sweep SCENE.json DIR/transforms.json [iterations] [thresholds...]
+//   environment: NGP_SWEEP_PLOTS=DIR (slices), NGP_SWEEP_NO_POSES=1, NGP_SWEEP_POSE_LR=RATE,
+//   NGP_SWEEP_DISTORTION=WEIGHT, NGP_SWEEP_UNOBSERVED=both
 
 #include <cmath>
 #include <cstdlib>
@@ -40,6 +42,7 @@ int main(int argc, char** argv) {
     config.refine_poses = false;
   const char* plots = std::getenv("NGP_SWEEP_PLOTS");
   if (const char* e = std::getenv("NGP_SWEEP_POSE_LR")) config.pose_learning_rate = std::atof(e);
+  if (const char* e = std::getenv("NGP_SWEEP_DISTORTION")) config.distortion_weight = std::atof(e);
   std::vector<double> thresholds;
   for (int i = 4; i < argc; ++i) thresholds.push_back(std::atof(argv[i]));
   if (thresholds.empty()) thresholds = {5, 10, 20, 50, 100, 200};

@@ -63,6 +63,24 @@ void parallelFor(int64_t n, F&& f, int64_t grain = 1) {
                     });
 }
 
+// Where the ray o + t d is inside the cube of half side `half` around `centre`: [t_in, t_out],
+// empty (t_in > t_out) when it misses. t_in may be negative when o is inside.
+inline void cubeInterval(const float* o, const float* d, const Eigen::Vector3f& centre, float half,
+                         float* t_in, float* t_out) {
+  *t_in = -std::numeric_limits<float>::infinity();
+  *t_out = std::numeric_limits<float>::infinity();
+  for (int a = 0; a < 3; ++a) {
+    const float lo = centre[a] - half - o[a], hi = centre[a] + half - o[a];
+    if (std::abs(d[a]) < 1e-9f) {
+      if (lo > 0 || hi < 0) *t_in = std::numeric_limits<float>::infinity();
+      continue;
+    }
+    const float t0 = lo / d[a], t1 = hi / d[a];
+    *t_in = std::max(*t_in, std::min(t0, t1));
+    *t_out = std::min(*t_out, std::max(t0, t1));
+  }
+}
+
 // What a ray sees once it leaves the last cascade: a colour per direction, a latitude-longitude
 // texture of logits with bilinear lookup (instant-ngp's learned environment map). The room far
 // behind the table costs no samples and needs no floaters in the workspace to explain it.
@@ -129,8 +147,6 @@ std::string TrainerConfig::validate() const {
     return "target_samples_per_ray must be in [0, max_samples_per_ray]";
   if (!(distortion_weight >= 0) || distortion_weight > 10)
     return "distortion_weight must be in [0, 10]";
-  if (!(initial_density > 0) || initial_density > 1e4)
-    return "initial_density must be in (0, 10000] 1/m";
   if (!(outer_step_cells >= 0) || outer_step_cells > 8) return "outer_step_cells must be in [0, 8]";
   if (!(pose_learning_rate >= 0)) return "pose_learning_rate must be >= 0";
   return "";
@@ -165,7 +181,6 @@ nlohmann::json TrainerConfig::toJson() const {
        {{"start_levels", coarse_to_fine_start_levels}, {"fraction", coarse_to_fine_fraction}}},
       {"start_at_foreground", start_at_foreground},
       {"distortion_weight", distortion_weight},
-      {"initial_density", initial_density},
       {"outer_step_cells", outer_step_cells},
       {"transmittance_stop", transmittance_stop},
       {"refine_poses", refine_poses},
@@ -286,18 +301,8 @@ class CpuTrainer final : public RadianceFieldTrainer {
   float rayStart(const float* o, const float* d) const {
     const float near = float(config_.near_m);
     if (!config_.start_at_foreground) return near;
-    float t_in = -std::numeric_limits<float>::infinity(),
-          t_out = std::numeric_limits<float>::infinity();
-    for (int a = 0; a < 3; ++a) {
-      const float lo = centre_[a] - half0_ - o[a], hi = centre_[a] + half0_ - o[a];
-      if (std::abs(d[a]) < 1e-9f) {
-        if (lo > 0 || hi < 0) t_in = std::numeric_limits<float>::infinity();
-        continue;
-      }
-      const float t0 = lo / d[a], t1 = hi / d[a];
-      t_in = std::max(t_in, std::min(t0, t1));
-      t_out = std::min(t_out, std::max(t0, t1));
-    }
+    float t_in, t_out;
+    cubeInterval(o, d, centre_, half0_, &t_in, &t_out);
     if (t_in <= t_out && t_out > 0) return std::max(near, t_in);
     float closest = 0;
     for (int a = 0; a < 3; ++a) closest += (centre_[a] - o[a]) * d[a];
@@ -365,9 +370,6 @@ class CpuTrainer final : public RadianceFieldTrainer {
   std::vector<Mlp::Workspace> occ_ws_;
   std::vector<MatrixXf> occ_enc_, occ_out_;
 
-  // Log-density = density-MLP output + this constant: the untrained field starts as a fog of
-  // config.initial_density, so that rays end inside the scene box and free space is carved.
-  float log_density_offset_ = 0;
   // Levels of the hash encoding in use: training starts with the coarse ones and adds the finer
   // ones one by one (coarse to fine), so that the fine levels cannot memorise each view's pixels
   // before the coarse ones have found the geometry that all views agree on.
@@ -417,7 +419,6 @@ CpuTrainer::CpuTrainer(const TrainerConfig& config, TrainingData data, const Sce
   pose_adam_ = DenseAdam(int64_t(6 * frames));
   for (const TrainingView& v : data_.views) poses_f_.push_back(v.T_base_camera.cast<float>());
 
-  log_density_offset_ = float(std::log(config.initial_density));
   active_levels_ = encoding_.levels();
   // Occupancy grid.
   grid_ = config.occupancy_resolution;
@@ -477,22 +478,8 @@ int64_t CpuTrainer::march(const float* o, const float* d, float t_start, int64_t
   // A camera outside the outermost cascade starts where its ray enters it.
   float t = t_start;
   {
-    const float H = std::ldexp(half0_, config_.cascades - 1);
-    float t_in = 0, t_out = std::numeric_limits<float>::infinity();
-    for (int a = 0; a < 3; ++a) {
-      const float lo = centre_[a] - H - o[a], hi = centre_[a] + H - o[a];
-      if (std::abs(d[a]) < 1e-9f) {
-        if (lo > 0 || hi < 0) {
-          if (foreground) *foreground = 0;
-          return 0;
-        }
-        continue;
-      }
-      const float inv = 1.f / d[a];
-      const float t0 = std::min(lo * inv, hi * inv), t1 = std::max(lo * inv, hi * inv);
-      t_in = std::max(t_in, t0);
-      t_out = std::min(t_out, t1);
-    }
+    float t_in, t_out;
+    cubeInterval(o, d, centre_, std::ldexp(half0_, config_.cascades - 1), &t_in, &t_out);
     if (t_in > t_out || t_out < t) {
       if (foreground) *foreground = 0;
       return 0;
@@ -552,7 +539,7 @@ void CpuTrainer::densityBlock(const float* unit, int64_t n, float* sigma, Mlp::W
                               MatrixXf& enc, MatrixXf& out) const {
   for (int l = 0; l < encoding_.levels(); ++l) encodeLevel(l, unit, n, enc.data());
   density_mlp_.forward(enc, out, int(n), ws);
-  for (int64_t s = 0; s < n; ++s) sigma[s] = truncExp(out(0, s) + log_density_offset_);
+  for (int64_t s = 0; s < n; ++s) sigma[s] = truncExp(out(0, s));
 }
 
 void CpuTrainer::updateOccupancy(bool full) {
@@ -699,7 +686,7 @@ void CpuTrainer::densityMlp(Batch& b, int64_t samples) const {
   parallelFor(blocks, [&](int64_t k) {
     const int64_t s0 = k * kBlock, n = std::min<int64_t>(kBlock, samples - s0);
     density_mlp_.forward(b.enc.middleCols(s0, n), b.geo.middleCols(s0, n), int(n), b.dws[k]);
-    for (int64_t s = s0; s < s0 + n; ++s) b.sigma[s] = truncExp(b.geo(0, s) + log_density_offset_);
+    for (int64_t s = s0; s < s0 + n; ++s) b.sigma[s] = truncExp(b.geo(0, s));
   });
 }
 

@@ -47,7 +47,6 @@ struct TrainerConfig {
 
   // Ray marching.
   double near_m = 0.1;              ///< nothing closer to the camera is modelled
-  double initial_density = 1.0;     ///< 1/m, of the untrained field
   bool start_at_foreground = true;  ///< rays start where they enter the foreground cube
   double cone_angle = 1.0 / 256.0;  ///< step growth with distance, outside the foreground cube
   double outer_step_cells = 4.0;    ///< smallest step outside the foreground cube, in cells
