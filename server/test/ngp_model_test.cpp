@@ -321,7 +321,9 @@ TEST(CpuTrainer, RefusesBadConfiguration) {
 class BadDataset : public ::testing::Test {
  protected:
   void SetUp() override {
-    scan_ = test::renderSphereScan("ngpmpc_bad_dataset", 3, 32, 24);
+    // One folder per test: ctest runs these as separate processes at the same time.
+    const std::string test_name = ::testing::UnitTest::GetInstance()->current_test_info()->name();
+    scan_ = test::renderSphereScan("ngpmpc_bad_dataset_" + test_name, 3, 32, 24);
     std::ifstream in(scan_);
     original_ = nlohmann::json::parse(in);
   }
