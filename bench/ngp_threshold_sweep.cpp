@@ -4,7 +4,11 @@
 //
 //   ngp_threshold_sweep SCENE.json DIR/transforms.json [iterations] [thresholds...]
 //   environment: NGP_SWEEP_PLOTS=DIR (slices), NGP_SWEEP_NO_POSES=1, NGP_SWEEP_POSE_LR=RATE,
-//   NGP_SWEEP_DISTORTION=WEIGHT, NGP_SWEEP_UNOBSERVED=both
+//   NGP_SWEEP_DISTORTION=WEIGHT, NGP_SWEEP_EXPOSURE_LR=RATE (0: off), NGP_SWEEP_UNOBSERVED=both,
+//   NGP_SWEEP_TRANSMITTANCE=T1,T2,... (depth-map surfaces scored, default 0.5; "none" for none),
+//   NGP_SWEEP_DEPTH_SCALE=S, NGP_SWEEP_CARVE_VIEWS=K, NGP_SWEEP_BAND=M,
+//   NGP_SWEEP_BAND_THRESHOLD=1/m, NGP_SWEEP_SAVE=DIR (the density grid and refined poses after
+//   training), NGP_SWEEP_FROM=DIR (score those instead of training)
 
 #include <cmath>
 #include <cstdlib>
@@ -43,71 +47,167 @@ int main(int argc, char** argv) {
   const char* plots = std::getenv("NGP_SWEEP_PLOTS");
   if (const char* e = std::getenv("NGP_SWEEP_POSE_LR")) config.pose_learning_rate = std::atof(e);
   if (const char* e = std::getenv("NGP_SWEEP_DISTORTION")) config.distortion_weight = std::atof(e);
+  if (const char* e = std::getenv("NGP_SWEEP_EXPOSURE_LR")) {
+    config.exposure_learning_rate = std::atof(e);
+    config.learn_exposure = config.exposure_learning_rate > 0;
+  }
   std::vector<double> thresholds;
   for (int i = 4; i < argc; ++i) thresholds.push_back(std::atof(argv[i]));
-  if (thresholds.empty()) thresholds = {5, 10, 20, 50, 100, 200};
+  if (thresholds.empty()) thresholds = {10, 30, 100};
+  std::vector<double> transmittances = {0.5};
+  if (const char* e = std::getenv("NGP_SWEEP_TRANSMITTANCE")) {
+    transmittances.clear();
+    for (std::string rest = e; !rest.empty() && rest != "none";) {
+      const size_t comma = rest.find(',');
+      transmittances.push_back(std::atof(rest.substr(0, comma).c_str()));
+      rest = comma == std::string::npos ? "" : rest.substr(comma + 1);
+    }
+  }
   const Eigen::AlignedBox3d ws(scene.workspace_min, scene.workspace_max);
-  auto trainer =
-      server::makeCpuTrainer(config, std::move(data), server::SceneBox::aroundWorkspace(ws));
-  const double train_s = bench::seconds([&] {
-    for (int i = 0; i < config.iterations; ++i) trainer->step();
-  });
-  std::printf("%s: %d iterations in %.1f s, train psnr %.2f dB\n", scene.name.c_str(),
-              config.iterations, train_s, trainer->stats().psnr);
+  const GridSpec spec = sim::metricGrid(scene);
+  const server::ExtractionOptions defaults;
+  DenseGrid density;
+  std::vector<Eigen::Isometry3d> poses;
+  if (const char* from = std::getenv("NGP_SWEEP_FROM")) {
+    density = readDenseGrid(std::filesystem::path(from) / "density.esdf");
+    for (const ScanFrame& f : readTransformsJson(std::filesystem::path(from) / "poses.json").frames)
+      poses.push_back(f.T_base_camera);
+    std::printf("%s: density grid and poses from %s\n", scene.name.c_str(), from);
+  } else {
+    auto trainer =
+        server::makeCpuTrainer(config, std::move(data), server::SceneBox::aroundWorkspace(ws));
+    const double train_s = bench::seconds([&] {
+      for (int i = 0; i < config.iterations; ++i) trainer->step();
+    });
+    std::printf("%s: %d iterations in %.1f s, train psnr %.2f dB, mean |log exposure| %.4f\n",
+                scene.name.c_str(), config.iterations, train_s, trainer->stats().psnr,
+                trainer->stats().mean_abs_log_exposure);
+    poses = trainer->refinedPoses();
+    density = server::sampleDensity(*trainer, server::densityGridSpec(spec, ws, defaults));
+    if (const char* save = std::getenv("NGP_SWEEP_SAVE")) {
+      std::filesystem::create_directories(save);
+      writeDenseGrid(std::filesystem::path(save) / "density.esdf", density);
+      ScanDataset refined = dataset;
+      for (size_t n = 0; n < poses.size(); ++n) refined.frames[n].T_base_camera = poses[n];
+      writeTransformsJson(std::filesystem::path(save) / "poses.json", refined);
+    }
+  }
   // With the renderer's exact poses beside the scan: how far the given and the refined poses are
   // from the truth.
   const std::filesystem::path truth_path =
       std::filesystem::path(argv[2]).parent_path() / "transforms_true.json";
   if (std::filesystem::exists(truth_path)) {
     const ScanDataset truth = readTransformsJson(truth_path);
-    const std::vector<Eigen::Isometry3d> refined = trainer->refinedPoses();
     double given_t = 0, given_r = 0, ref_t = 0, ref_r = 0;
-    for (size_t n = 0; n < refined.size(); ++n) {
+    for (size_t n = 0; n < poses.size(); ++n) {
       const Eigen::Isometry3d& T = truth.frames[n].T_base_camera;
       const Eigen::Isometry3d eg = T.inverse() * dataset.frames[n].T_base_camera;
-      const Eigen::Isometry3d er = T.inverse() * refined[n];
+      const Eigen::Isometry3d er = T.inverse() * poses[n];
       given_t += eg.translation().norm();
       given_r += Eigen::AngleAxisd(eg.linear()).angle();
       ref_t += er.translation().norm();
       ref_r += Eigen::AngleAxisd(er.linear()).angle();
     }
-    const double k = 1.0 / double(refined.size());
+    const double k = 1.0 / double(poses.size());
     std::printf("pose error against the truth: given %.2f mm %.3f deg, refined %.2f mm %.3f deg\n",
                 1e3 * given_t * k, given_r * k * 180 / M_PI, 1e3 * ref_t * k,
                 ref_r * k * 180 / M_PI);
   }
-  const GridSpec spec = sim::metricGrid(scene);
   const sim::GroundTruth gt(scene);
   const DenseGrid truth = gt.evaluate(spec, nullptr);
+  // NGP_SWEEP_DEPTH_CHECK=1: where the depth maps' surfaces lie against the truth, by the exact
+  // signed distance at their hit points inside the workspace (negative: inside the solid).
+  if (const char* e = std::getenv("NGP_SWEEP_DEPTH_CHECK"); e && *e == '1') {
+    std::vector<Eigen::Isometry3d> some;
+    for (size_t n = 0; n < poses.size(); n += 8) some.push_back(poses[n]);
+    std::printf("| T | hits | p10 mm | p50 mm | p90 mm | objects p50 mm | table p50 mm |\n");
+    for (double t : {0.9, 0.7, 0.5, 0.3, 0.1}) {
+      const server::DepthMaps maps = server::renderDepthMaps(density, camera, some, 0.25, t);
+      std::vector<double> all, objects, table;
+      int floaters[10] = {0};
+      for (size_t v = 0; v < some.size(); ++v)
+        for (int b = 0; b < maps.height; ++b)
+          for (int a = 0; a < maps.width; ++a) {
+            const float r = maps.range_m[v][size_t(b) * maps.width + a];
+            if (!std::isfinite(r)) continue;
+            const Eigen::Vector3d d =
+                (some[v].linear() *
+                 Eigen::Vector3d((a - maps.cx) / maps.fx, (b - maps.cy) / maps.fy, 1))
+                    .normalized();
+            const Eigen::Vector3d hit = some[v].translation() + r * d;
+            if (!ws.contains(hit + Eigen::Vector3d(0, 0, 0.01))) continue;
+            const double sd = gt.signedDistance(hit);
+            all.push_back(sd);
+            if (sd > 0.02) {
+              ++floaters[std::clamp(int(hit.z() / 0.025), 0, 9)];
+              continue;
+            }
+            (std::abs(gt.tableDistance(hit) - sd) < 1e-6 ? table : objects).push_back(sd);
+          }
+      auto q = [](std::vector<double> x, double f) {
+        if (x.empty()) return std::nan("");
+        std::nth_element(x.begin(), x.begin() + long(f * double(x.size() - 1)), x.end());
+        return 1e3 * x[size_t(f * double(x.size() - 1))];
+      };
+      std::printf("| %.1f | %zu | %.2f | %.2f | %.2f | %.2f | %.2f |\n", t, all.size(), q(all, 0.1),
+                  q(all, 0.5), q(all, 0.9), q(objects, 0.5), q(table, 0.5));
+      std::printf("  hits 2 cm or more from any surface, by height (2.5 cm bins):");
+      for (int f : floaters) std::printf(" %d", f);
+      std::printf("\n  within 2 cm: objects p10/p90 %.2f %.2f mm, table p10/p90 %.2f %.2f mm\n",
+                  q(objects, 0.1), q(objects, 0.9), q(table, 0.1), q(table, 0.9));
+    }
+  }
   std::printf(
-      "| threshold (1/m) | collision_pct | misclassification_pct | mean_l1_cm | max_l1_cm | "
-      "unobserved |\n");
-  std::printf("| --- | --- | --- | --- | --- | --- |\n");
-  // NGP_SWEEP_UNOBSERVED=both also scores every threshold with unobserved space free.
+      "| surface | collision_pct | misclassification_pct | mean_l1_cm | max_l1_cm | unobserved | "
+      "extraction s |\n");
+  std::printf("| --- | --- | --- | --- | --- | --- | --- |\n");
+  // NGP_SWEEP_UNOBSERVED=both also scores every row with unobserved space free.
   const char* unobserved = std::getenv("NGP_SWEEP_UNOBSERVED");
   const bool both = unobserved && std::string(unobserved) == "both";
-  for (int run = 0; run < (both ? 2 : 1) * int(thresholds.size()); ++run) {
-    const double thr = thresholds[size_t(run) % thresholds.size()];
+  std::vector<server::ExtractionOptions> rows;
+  for (double t : transmittances) {
     server::ExtractionOptions eo;
+    eo.surface = server::SurfaceSource::kDepth;
+    eo.surface_transmittance = t;
+    if (const char* e = std::getenv("NGP_SWEEP_DEPTH_SCALE")) eo.depth_map_scale = std::atof(e);
+    if (const char* e = std::getenv("NGP_SWEEP_CARVE_VIEWS")) eo.carve_views = std::atoi(e);
+    if (const char* e = std::getenv("NGP_SWEEP_BAND")) eo.density_band_m = std::atof(e);
+    if (const char* e = std::getenv("NGP_SWEEP_BAND_THRESHOLD"))
+      eo.density_threshold = std::atof(e);
+    rows.push_back(eo);
+  }
+  for (double thr : thresholds) {
+    server::ExtractionOptions eo;
+    eo.surface = server::SurfaceSource::kDensity;
     eo.density_threshold = thr;
-    eo.unobserved_free = run >= int(thresholds.size());
-    const server::ExtractionResult r =
-        server::extractGeometry(*trainer, camera, trainer->refinedPoses(), spec, ws, eo);
+    rows.push_back(eo);
+  }
+  for (size_t n = 0, count = rows.size(); both && n < count; ++n) {
+    rows.push_back(rows[n]);
+    rows.back().unobserved_free = true;
+  }
+  for (const server::ExtractionOptions& eo : rows) {
+    const bool depth = eo.surface == server::SurfaceSource::kDepth;
+    char name[96];
+    std::snprintf(name, sizeof(name), depth ? "depth_T%.2f" : "density_%.0f",
+                  depth ? eo.surface_transmittance : eo.density_threshold);
+    const std::string label = std::string(name) + (eo.unobserved_free ? "_free" : "");
+    server::ExtractionResult r;
+    const double s = bench::seconds(
+        [&] { r = server::extractFromDensity(density, camera, poses, spec, ws, eo); });
     const sim::EsdfMetrics m = sim::computeEsdfMetrics(truth, r.esdf);
     if (plots) {
       std::filesystem::create_directories(plots);
       for (double z : {0.01, 0.07})
         sim::plotSdfSlice(gt, r.esdf,
-                          std::filesystem::path(plots) / ("slice_" + std::to_string(int(thr)) +
-                                                          (eo.unobserved_free ? "_free_" : "_") +
-                                                          std::to_string(int(z * 100)) + "cm.png"),
+                          std::filesystem::path(plots) /
+                              ("slice_" + label + "_" + std::to_string(int(z * 100)) + "cm.png"),
                           z);
     }
     std::printf(
-        "| %.1f%s | %.3f | %.3f | %.3f | %.3f | %.2f %% |\n", thr,
-        eo.unobserved_free ? " (unobserved free)" : "", m.collision_pct, m.misclassification_pct,
-        m.mean_l1_cm, m.max_l1_cm,
-        100.0 * double(r.unobserved_voxels) / double(std::max<int64_t>(1, r.density_voxels)));
+        "| %s | %.3f | %.3f | %.3f | %.3f | %.2f %% | %.1f |\n", label.c_str(), m.collision_pct,
+        m.misclassification_pct, m.mean_l1_cm, m.max_l1_cm,
+        100.0 * double(r.unobserved_voxels) / double(std::max<int64_t>(1, r.density_voxels)), s);
     std::fflush(stdout);
   }
   return 0;

@@ -11,7 +11,7 @@ Runner addReconstructCommand(CLI::App& app) {
       "reconstruct",
       "offline NGP: posed RGB images to OUT/mesh.ply, OUT/esdf.vdb, OUT/report.json");
   struct Args {
-    std::string transforms, out, workspace, unobserved = "occupied";
+    std::string transforms, out, workspace, unobserved = "occupied", surface = "depth";
     server::ReconstructOptions o;
     bool no_pose_refinement = false;
   };
@@ -43,7 +43,22 @@ Runner addReconstructCommand(CLI::App& app) {
                   "density sampling for marching cubes (m)")
       ->check(CLI::Range(0.0005, 0.05))
       ->capture_default_str();
-  cmd->add_option("--density-threshold", a->o.extraction.density_threshold, "surface density (1/m)")
+  cmd->add_option("--surface", a->surface,
+                  "where the surface comes from: depth (the training cameras' depth maps carve "
+                  "free space) | density (a density threshold)")
+      ->check(CLI::IsMember({"depth", "density"}))
+      ->capture_default_str();
+  cmd->add_option("--surface-transmittance", a->o.extraction.surface_transmittance,
+                  "depth surface: where a ray's transmittance falls to this")
+      ->check(CLI::Range(0.01, 0.99))
+      ->capture_default_str();
+  cmd->add_option("--depth-map-scale", a->o.extraction.depth_map_scale,
+                  "depth surface: depth-map resolution as a share of the camera's")
+      ->check(CLI::Range(0.05, 1.0))
+      ->capture_default_str();
+  cmd->add_option("--density-threshold", a->o.extraction.density_threshold,
+                  "density surface: surface density (1/m); depth surface with --unobserved free: "
+                  "hidden space below it is free")
       ->check(CLI::Range(1e-3, 1e7))
       ->capture_default_str();
   cmd->add_option("--unobserved", a->unobserved, "space no camera saw: occupied | free")
@@ -63,6 +78,8 @@ Runner addReconstructCommand(CLI::App& app) {
     server::ReconstructOptions o = a->o;
     o.trainer.refine_poses = !a->no_pose_refinement;
     o.extraction.unobserved_free = a->unobserved == "free";
+    o.extraction.surface =
+        a->surface == "density" ? server::SurfaceSource::kDensity : server::SurfaceSource::kDepth;
     if (o.esdf_padding_m > 0 && o.esdf_voxel_m <= 0)
       throw std::runtime_error("--esdf-padding needs --esdf-voxel");
     if (!a->workspace.empty()) {

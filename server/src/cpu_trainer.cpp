@@ -149,6 +149,8 @@ std::string TrainerConfig::validate() const {
     return "distortion_weight must be in [0, 10]";
   if (!(outer_step_cells >= 0) || outer_step_cells > 8) return "outer_step_cells must be in [0, 8]";
   if (!(pose_learning_rate >= 0)) return "pose_learning_rate must be >= 0";
+  if (!(exposure_learning_rate >= 0) || exposure_learning_rate > 0.1)
+    return "exposure_learning_rate must be in [0, 0.1]";
   return "";
 }
 
@@ -185,6 +187,8 @@ nlohmann::json TrainerConfig::toJson() const {
       {"transmittance_stop", transmittance_stop},
       {"refine_poses", refine_poses},
       {"pose_learning_rate", pose_learning_rate},
+      {"learn_exposure", learn_exposure},
+      {"exposure_learning_rate", exposure_learning_rate},
       {"seed", seed}};
 }
 
@@ -356,6 +360,10 @@ class CpuTrainer final : public RadianceFieldTrainer {
   std::vector<float> pose_grad_;
   std::vector<double> ray_pose_grad_;  // 6 per ray
   DenseAdam pose_adam_;
+  std::vector<float> exposure_;  // 3 log gains per frame, mean zero per channel
+  std::vector<float> exposure_grad_;
+  std::vector<double> ray_exposure_grad_;  // 3 per ray
+  DenseAdam exposure_adam_;
   std::vector<Eigen::Isometry3f> poses_f_;  // refined poses, refreshed after each pose update
 
   // Occupancy.
@@ -417,6 +425,9 @@ CpuTrainer::CpuTrainer(const TrainerConfig& config, TrainingData data, const Sce
   pose_.assign(6 * frames, 0.f);
   pose_grad_.assign(6 * frames, 0.f);
   pose_adam_ = DenseAdam(int64_t(6 * frames));
+  exposure_.assign(3 * frames, 0.f);
+  exposure_grad_.assign(3 * frames, 0.f);
+  exposure_adam_ = DenseAdam(int64_t(3 * frames));
   for (const TrainingView& v : data_.views) poses_f_.push_back(v.T_base_camera.cast<float>());
 
   active_levels_ = encoding_.levels();
@@ -445,6 +456,7 @@ CpuTrainer::CpuTrainer(const TrainerConfig& config, TrainingData data, const Sce
   batch_.allocate(samples, samples, density_mlp_, color_mlp_, encoding_.outputDims(),
                   encoding_.levels(), config.refine_poses);
   ray_pose_grad_.assign(6 * samples, 0.0);
+  ray_exposure_grad_.assign(3 * size_t(batch_.ray_capacity), 0.0);
   rays_per_batch_ = std::max<int64_t>(256, samples / 256);
 }
 
@@ -782,6 +794,7 @@ double CpuTrainer::backward(int64_t rays, int64_t compacted) {
   Batch& b = batch_;
   const float scale = 2.f / (3.f * float(rays));
   const float distortion_scale = float(config_.distortion_weight) / float(rays);
+  const bool learn_exposure = config_.learn_exposure;
   // Compositing: C = sum_i T_i alpha_i c_i + T_end bg with alpha_i = 1 - exp(-sigma_i dt_i).
   // dC/dc_i = w_i; dC/dsigma_i = dt_i (T_{i+1} c_i - S_i), S_i the colour composited behind i.
   parallelFor(
@@ -789,11 +802,15 @@ double CpuTrainer::backward(int64_t rays, int64_t compacted) {
       [&](int64_t r) {
         float g[3];
         const float* C = &b.color[3 * r];
+        const float* exposure = &exposure_[3 * size_t(b.frame[r])];
         float se = 0;
         for (int a = 0; a < 3; ++a) {
-          const float e = C[a] - b.target[3 * r + a];
+          // The frame's gain on the composited colour; dL/dC and dL/d(log gain).
+          const float gain = learn_exposure ? std::exp(exposure[a]) : 1.f;
+          const float e = gain * C[a] - b.target[3 * r + a];
           se += e * e;
-          g[a] = scale * e;
+          g[a] = scale * e * gain;
+          ray_exposure_grad_[3 * size_t(r) + a] = double(scale * e * gain * C[a]);
         }
         b.ray_loss[r] = se;
         // The kept samples of a ray are the first kept[r] of its marched ones.
@@ -880,6 +897,29 @@ void CpuTrainer::applyUpdates(int64_t rays, int64_t compacted, double lr) {
                           int64_t(background_.logits.size()), adam, lr, step);
 
   stats_.seconds_hash_backward += std::chrono::duration<double>(hash_end - hash_start).count();
+  if (config_.learn_exposure) {
+    std::fill(exposure_grad_.begin(), exposure_grad_.end(), 0.f);
+    for (int64_t r = 0; r < rays; ++r)
+      for (int a = 0; a < 3; ++a)
+        exposure_grad_[3 * size_t(b.frame[r]) + a] += float(ray_exposure_grad_[3 * size_t(r) + a]);
+    const double exposure_lr = config_.exposure_learning_rate * lr / config_.learning_rate;
+    exposure_adam_.update(exposure_.data(), exposure_grad_.data(), int64_t(exposure_.size()), adam,
+                          exposure_lr, step);
+    // A gain common to all frames is the colour's own business: keep the mean log gain at zero,
+    // so that a novel view rendered without a gain has the scan's average exposure.
+    const size_t frames = exposure_.size() / 3;
+    double sum_abs = 0;
+    for (int a = 0; a < 3; ++a) {
+      double mean = 0;
+      for (size_t f = 0; f < frames; ++f) mean += exposure_[3 * f + a];
+      mean /= double(frames);
+      for (size_t f = 0; f < frames; ++f) {
+        exposure_[3 * f + a] -= float(mean);
+        sum_abs += std::abs(exposure_[3 * f + a]);
+      }
+    }
+    stats_.mean_abs_log_exposure = sum_abs / double(3 * frames);
+  }
   if (!poses) return;
   // Camera poses: x = o + t d, so dL/do = sum dL/dx and dL/dd = sum t dL/dx over a ray's
   // samples; a right-multiplied correction exp(w) and v in the camera frame then gives

@@ -117,97 +117,331 @@ double openEdgeShare(const Mesh& mesh, const Eigen::AlignedBox3d& box) {
   return inside ? double(open) / double(inside) : 0.0;
 }
 
-ExtractionResult extractGeometry(const RadianceFieldTrainer& field, const CameraIntrinsics& camera,
-                                 const std::vector<Eigen::Isometry3d>& poses,
-                                 const GridSpec& esdf_spec, const Eigen::AlignedBox3d& workspace,
-                                 const ExtractionOptions& o) {
-  ExtractionResult r;
-  // Density grid: the workspace and the ESDF grid, with a margin.
+GridSpec densityGridSpec(const GridSpec& esdf_spec, const Eigen::AlignedBox3d& workspace,
+                         const ExtractionOptions& o) {
+  // The workspace and the ESDF grid, with a margin.
   Eigen::AlignedBox3d box = workspace;
   box.extend(esdf_spec.origin_m);
   box.extend(
       esdf_spec.point(esdf_spec.dims.x() - 1, esdf_spec.dims.y() - 1, esdf_spec.dims.z() - 1));
   box.min().array() -= o.margin_m;
   box.max().array() += o.margin_m;
-  const GridSpec dspec = GridSpec::covering(box.min(), box.max(), o.mesh_voxel_m);
+  return GridSpec::covering(box.min(), box.max(), o.mesh_voxel_m);
+}
 
-  auto t0 = Clock::now();
-  DenseGrid field_grid = sampleDensity(field, dspec);
+ExtractionResult extractGeometry(const RadianceFieldTrainer& field, const CameraIntrinsics& camera,
+                                 const std::vector<Eigen::Isometry3d>& poses,
+                                 const GridSpec& esdf_spec, const Eigen::AlignedBox3d& workspace,
+                                 const ExtractionOptions& o) {
+  const auto t0 = Clock::now();
+  DenseGrid density = sampleDensity(field, densityGridSpec(esdf_spec, workspace, o));
+  const double seconds = since(t0);
+  ExtractionResult r =
+      extractFromDensity(std::move(density), camera, poses, esdf_spec, workspace, o);
+  r.seconds_density += seconds;
+  return r;
+}
+
+namespace {
+
+// Trilinear interpolation of a dense grid at a continuous index coordinate inside it.
+inline float trilinear(const float* v, const Eigen::Vector3i& n, float x, float y, float z) {
+  const int i = std::min(int(x), n.x() - 2), j = std::min(int(y), n.y() - 2),
+            k = std::min(int(z), n.z() - 2);
+  const float fx = x - float(i), fy = y - float(j), fz = z - float(k);
+  const int64_t sy = n.z(), sx = int64_t(n.y()) * n.z();
+  const float* c = v + i * sx + j * sy + k;
+  const float c00 = c[0] + fz * (c[1] - c[0]), c01 = c[sy] + fz * (c[sy + 1] - c[sy]);
+  const float c10 = c[sx] + fz * (c[sx + 1] - c[sx]),
+              c11 = c[sx + sy] + fz * (c[sx + sy + 1] - c[sx + sy]);
+  const float c0 = c00 + fy * (c01 - c00), c1 = c10 + fy * (c11 - c10);
+  return c0 + fx * (c1 - c0);
+}
+
+// Ray parameters where a ray enters and leaves the box [lo, hi] (index coordinates).
+inline bool slab(const Eigen::Vector3f& o, const Eigen::Vector3f& inv_d, const Eigen::Vector3f& lo,
+                 const Eigen::Vector3f& hi, float* t0, float* t1) {
+  float a = 0, b = std::numeric_limits<float>::infinity();
+  for (int k = 0; k < 3; ++k) {
+    float ta = (lo[k] - o[k]) * inv_d[k], tb = (hi[k] - o[k]) * inv_d[k];
+    if (ta > tb) std::swap(ta, tb);
+    if (std::isnan(ta) || std::isnan(tb)) continue;  // parallel and on the boundary
+    a = std::max(a, ta);
+    b = std::min(b, tb);
+  }
+  *t0 = a;
+  *t1 = b;
+  return a < b;
+}
+
+constexpr int kBlock = 8;  // voxels per side of the empty-space-skipping blocks
+constexpr int kMaxCarveViews = 16;
+
+}  // namespace
+
+DepthMaps renderDepthMaps(const DenseGrid& density, const CameraIntrinsics& camera,
+                          const std::vector<Eigen::Isometry3d>& poses, double scale,
+                          double transmittance) {
+  if (!(scale > 0 && scale <= 1))
+    throw std::invalid_argument("depth_map_scale must be in (0, 1], got " + std::to_string(scale));
+  if (!(transmittance > 0 && transmittance < 1))
+    throw std::invalid_argument("surface_transmittance must be in (0, 1), got " +
+                                std::to_string(transmittance));
+  const GridSpec& g = density.spec();
+  if (g.dims.minCoeff() < 2) throw std::invalid_argument("density grid: fewer than 2 samples");
+  if ((g.voxel_size_m.array() != g.voxel_size_m.x()).any())
+    throw std::invalid_argument("density grid: voxels must be cubes");
+  DepthMaps maps;
+  maps.width = std::max(1, int(std::lround(camera.width * scale)));
+  maps.height = std::max(1, int(std::lround(camera.height * scale)));
+  maps.fx = camera.fx * scale;
+  maps.fy = camera.fy * scale;
+  maps.cx = (camera.cx + 0.5) * scale - 0.5;
+  maps.cy = (camera.cy + 0.5) * scale - 0.5;
+  maps.range_m.resize(poses.size());
+
+  // The largest density each block of cells can interpolate to: where it is tiny, the march
+  // steps over the block at once and adds that bound to the optical depth (never less).
+  const Eigen::Vector3i n = g.dims;
+  const Eigen::Vector3i nb = (n.array() - 2) / kBlock + 1;
+  std::vector<float> block_max(size_t(nb.prod()), 0.f);
+  const float* v = density.values().data();
+  tbb::parallel_for(0, nb.x(), [&](int bi) {
+    for (int bj = 0; bj < nb.y(); ++bj)
+      for (int bk = 0; bk < nb.z(); ++bk) {
+        float m = 0;
+        for (int i = bi * kBlock; i <= std::min((bi + 1) * kBlock, n.x() - 1); ++i)
+          for (int j = bj * kBlock; j <= std::min((bj + 1) * kBlock, n.y() - 1); ++j)
+            for (int k = bk * kBlock; k <= std::min((bk + 1) * kBlock, n.z() - 1); ++k)
+              m = std::max(m, v[g.index(i, j, k)]);
+        block_max[(size_t(bi) * nb.y() + bj) * nb.z() + bk] = m;
+      }
+  });
+
+  const float voxel = float(g.voxel_size_m.x());
+  const float step = 0.5f;                                   // index units: half a voxel
+  const float target = -std::log(float(transmittance));      // optical depth of the surface
+  const float skip_below = 0.01f / (kBlock * 1.8f * voxel);  // 1/m: < 0.01 per block
+  const Eigen::Vector3f lo = Eigen::Vector3f::Zero(), hi = (n.array() - 1).cast<float>();
+  Progress progress("depth maps", int64_t(poses.size()), "views");
+  tbb::parallel_for(size_t(0), poses.size(), [&](size_t view) {
+    std::vector<float>& out = maps.range_m[view];
+    out.assign(size_t(maps.width) * maps.height, std::numeric_limits<float>::infinity());
+    const Eigen::Matrix3f R = poses[view].linear().cast<float>();
+    // The ray in index coordinates: origin and direction scaled by 1 / voxel, so that the ray
+    // parameter stays a distance in index units (voxels).
+    const Eigen::Vector3f o =
+        ((poses[view].translation() - g.origin_m) / double(voxel)).cast<float>();
+    for (int b = 0; b < maps.height; ++b)
+      for (int a = 0; a < maps.width; ++a) {
+        const Eigen::Vector3f d =
+            (R * Eigen::Vector3f(float((a - maps.cx) / maps.fx), float((b - maps.cy) / maps.fy), 1))
+                .normalized();
+        const Eigen::Vector3f inv_d = d.cwiseInverse();
+        float t, t_end;
+        if (!slab(o, inv_d, lo, hi, &t, &t_end)) continue;
+        float tau = 0;
+        float hit = std::numeric_limits<float>::infinity();
+        while (t < t_end) {
+          const Eigen::Vector3f p = o + t * d;
+          const Eigen::Vector3i bc =
+              (p / float(kBlock)).cast<int>().cwiseMax(0).cwiseMin(nb - Eigen::Vector3i::Ones());
+          const float bmax = block_max[(size_t(bc.x()) * nb.y() + bc.y()) * nb.z() + bc.z()];
+          if (bmax < skip_below) {
+            float b0, b1;
+            const Eigen::Vector3f blo = (bc * kBlock).cast<float>();
+            slab(o, inv_d, blo, blo + Eigen::Vector3f::Constant(float(kBlock)), &b0, &b1);
+            const float len = std::max(std::min(b1, t_end) - t, 1e-3f);
+            if (tau + bmax * len * voxel >= target) {
+              hit = t + (target - tau) / (bmax * voxel);
+              break;
+            }
+            tau += bmax * len * voxel;
+            t += len;
+            continue;
+          }
+          const float tm = std::min(t + 0.5f * step, t_end);
+          const Eigen::Vector3f q = (o + tm * d).cwiseMax(lo).cwiseMin(hi);
+          const float sigma = std::max(0.f, trilinear(v, n, q.x(), q.y(), q.z()));
+          const float h = std::min(step, t_end - t);
+          if (tau + sigma * h * voxel >= target) {
+            hit = t + (target - tau) / (sigma * voxel);
+            break;
+          }
+          tau += sigma * h * voxel;
+          t += h;
+        }
+        out[size_t(b) * maps.width + a] = hit * voxel;
+      }
+    progress.advance();
+  });
+  progress.finish();
+  return maps;
+}
+
+ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& camera,
+                                    const std::vector<Eigen::Isometry3d>& poses,
+                                    const GridSpec& esdf_spec, const Eigen::AlignedBox3d& workspace,
+                                    const ExtractionOptions& o) {
+  ExtractionResult r;
+  const GridSpec dspec = density.spec();
   r.density_voxels = dspec.size();
-  // Signed field: log(threshold / density), negative where the density is above the threshold.
-  // In log space the linear interpolation of marching cubes follows the steep density edge.
+  const int nx = dspec.dims.x(), ny = dspec.dims.y(), nz = dspec.dims.z();
+  // The field for marching cubes, negative inside; for kDensity log(threshold / density): in log
+  // space the linear interpolation of marching cubes follows the steep density edge.
   const float log_thr = float(std::log(o.density_threshold));
-  for (float& v : field_grid.values())
-    v = std::clamp(log_thr - std::log(std::max(v, 1e-12f)), -kFieldClamp, kFieldClamp);
-  r.seconds_density = since(t0);
+  auto logField = [&](float sigma) {
+    return std::clamp(log_thr - std::log(std::max(sigma, 1e-12f)), -kFieldClamp, kFieldClamp);
+  };
+  DenseGrid field_grid(dspec);
+  Mesh first;
 
-  t0 = Clock::now();
-  Mesh first = marchingCubes(field_grid);
-  r.seconds_mesh = since(t0);
-
-  // Visibility: a density-free voxel is observed when the segment from some camera to it is
-  // inside that camera's image and crosses no surface. Everything else is occupied unless the
-  // caller asks otherwise: nobody looked there.
-  t0 = Clock::now();
-  if (!o.unobserved_free && !first.triangles.empty()) {
-    const MeshIndex index(first.vertices, first.triangles);
-    const int nx = dspec.dims.x(), ny = dspec.dims.y(), nz = dspec.dims.z();
+  if (o.surface == SurfaceSource::kDepth) {
+    auto t0 = Clock::now();
+    const DepthMaps maps =
+        renderDepthMaps(density, camera, poses, o.depth_map_scale, o.surface_transmittance);
+    // For each voxel, how far in front of the surface the camera that sees deepest past it puts
+    // it (voxels, clamped): positive is free, negative is behind every surface or out of every
+    // view.
     std::vector<Eigen::Isometry3f> T_cam_base;
     std::vector<Eigen::Vector3f> centres;
     for (const Eigen::Isometry3d& T : poses) {
       T_cam_base.push_back(T.inverse().cast<float>());
       centres.push_back(T.translation().cast<float>());
     }
-    const float fx = float(camera.fx), fy = float(camera.fy), cx = float(camera.cx),
-                cy = float(camera.cy);
-    const float w = float(camera.width), h = float(camera.height);
-    const float skin = float(0.5 * o.mesh_voxel_m);
+    const float fx = float(maps.fx), fy = float(maps.fy), cx = float(maps.cx), cy = float(maps.cy);
+    const float umax = float(maps.width - 1), vmax = float(maps.height - 1);
+    const float voxel = float(o.mesh_voxel_m), jump = 4 * voxel;
+    if (o.carve_views < 1 || o.carve_views > kMaxCarveViews)
+      throw std::invalid_argument("carve_views must be in [1, " + std::to_string(kMaxCarveViews) +
+                                  "], got " + std::to_string(o.carve_views));
+    const int views = o.carve_views;
+    const float band = float(o.density_band_m / o.mesh_voxel_m);
     std::atomic<int64_t> unobserved{0};
     tbb::enumerable_thread_specific<size_t> last_view(0);
-    Progress progress("visibility", nx, "slices");
-    std::vector<uint8_t> hidden(size_t(dspec.size()), 0);
+    Progress progress("carving", nx, "slices");
     tbb::parallel_for(0, nx, [&](int i) {
       size_t& start = last_view.local();
       int64_t local = 0;
       for (int j = 0; j < ny; ++j)
         for (int k = 0; k < nz; ++k) {
-          const int64_t idx = dspec.index(i, j, k);
-          if (field_grid.values()[idx] <= 0) continue;  // solid already
           const Eigen::Vector3f p = dspec.point(i, j, k).cast<float>();
-          bool seen = false;
-          for (size_t n = 0; n < poses.size() && !seen; ++n) {
-            const size_t v = (start + n) % poses.size();
-            const Eigen::Vector3f q = T_cam_base[v] * p;
+          // The `views` largest distances ahead of the surface, in decreasing order.
+          float top[kMaxCarveViews];
+          std::fill(top, top + views, -kFieldClamp);
+          for (size_t m = 0; m < poses.size() && top[views - 1] < kFieldClamp; ++m) {
+            const size_t view = (start + m) % poses.size();
+            const Eigen::Vector3f q = T_cam_base[view] * p;
             if (q.z() <= 1e-3f) continue;
-            // Pinhole projection: a distorted camera sees a slightly different border, which
-            // only moves the edge of the seen region by a few pixels.
-            const float u = fx * q.x() / q.z() + cx, vv = fy * q.y() / q.z() + cy;
-            if (u < 0 || u >= w || vv < 0 || vv >= h) continue;
-            const Eigen::Vector3f to_cam = centres[v] - p;
-            const float dist = to_cam.norm();
-            if (index.intersect(p, to_cam / dist, skin, dist) ==
-                std::numeric_limits<float>::infinity()) {
-              seen = true;
-              start = v;
+            const float u = fx * q.x() / q.z() + cx, w = fy * q.y() / q.z() + cy;
+            if (!(u >= 0 && u <= umax && w >= 0 && w <= vmax)) continue;
+            const int a0 = std::min(int(u), maps.width - 1), b0 = std::min(int(w), maps.height - 1);
+            const int a1 = std::min(a0 + 1, maps.width - 1), b1 = std::min(b0 + 1, maps.height - 1);
+            const float* D = maps.range_m[view].data();
+            const float d00 = D[size_t(b0) * maps.width + a0],
+                        d01 = D[size_t(b0) * maps.width + a1];
+            const float d10 = D[size_t(b1) * maps.width + a0],
+                        d11 = D[size_t(b1) * maps.width + a1];
+            const float lo4 = std::min(std::min(d00, d01), std::min(d10, d11));
+            const float hi4 = std::max(std::max(d00, d01), std::max(d10, d11));
+            float depth = lo4;  // across a depth edge the nearer side: never carve past it
+            if (hi4 - lo4 < jump) {
+              const float fu = u - float(a0), fw = w - float(b0);
+              depth = (1 - fw) * ((1 - fu) * d00 + fu * d01) + fw * ((1 - fu) * d10 + fu * d11);
             }
+            float ahead = std::min((depth - (p - centres[view]).norm()) / voxel, kFieldClamp);
+            if (ahead <= top[views - 1]) continue;
+            if (ahead > 0) start = view;
+            for (int q = 0; q < views; ++q)
+              if (ahead > top[q]) std::swap(ahead, top[q]);
           }
-          if (!seen) {
-            hidden[size_t(idx)] = 1;
+          float carved = top[views - 1];
+          const float sigma = density.values()[size_t(dspec.index(i, j, k))];
+          // Near the carved surface, the density decides (when asked).
+          if (band > 0) carved = std::max(carved - band, std::min(carved, logField(sigma)));
+          if (carved < 0 && sigma < o.density_threshold) {
             ++local;
+            if (o.unobserved_free) carved = std::max(carved, logField(sigma));
           }
+          field_grid.at(i, j, k) = carved;
         }
       unobserved += local;
       progress.advance();
     });
     progress.finish();
     r.unobserved_voxels = unobserved.load();
-    for (int64_t i = 0; i < dspec.size(); ++i)
-      if (hidden[size_t(i)]) field_grid.values()[size_t(i)] = -kFieldClamp;
+    r.seconds_visibility = since(t0);
+  } else {
+    for (size_t n = 0; n < density.values().size(); ++n)
+      field_grid.values()[n] = logField(density.values()[n]);
+    auto t0 = Clock::now();
+    first = marchingCubes(field_grid);
+    r.seconds_mesh = since(t0);
+    // Visibility: a density-free voxel is observed when the segment from some camera to it is
+    // inside that camera's image and crosses no surface. Everything else is occupied unless the
+    // caller asks otherwise: nobody looked there.
+    t0 = Clock::now();
+    if (!o.unobserved_free && !first.triangles.empty()) {
+      const MeshIndex index(first.vertices, first.triangles);
+      std::vector<Eigen::Isometry3f> T_cam_base;
+      std::vector<Eigen::Vector3f> centres;
+      for (const Eigen::Isometry3d& T : poses) {
+        T_cam_base.push_back(T.inverse().cast<float>());
+        centres.push_back(T.translation().cast<float>());
+      }
+      const float fx = float(camera.fx), fy = float(camera.fy), cx = float(camera.cx),
+                  cy = float(camera.cy);
+      const float w = float(camera.width), h = float(camera.height);
+      const float skin = float(0.5 * o.mesh_voxel_m);
+      std::atomic<int64_t> unobserved{0};
+      tbb::enumerable_thread_specific<size_t> last_view(0);
+      Progress progress("visibility", nx, "slices");
+      std::vector<uint8_t> hidden(size_t(dspec.size()), 0);
+      tbb::parallel_for(0, nx, [&](int i) {
+        size_t& start = last_view.local();
+        int64_t local = 0;
+        for (int j = 0; j < ny; ++j)
+          for (int k = 0; k < nz; ++k) {
+            const int64_t idx = dspec.index(i, j, k);
+            if (field_grid.values()[idx] <= 0) continue;  // solid already
+            const Eigen::Vector3f p = dspec.point(i, j, k).cast<float>();
+            bool seen = false;
+            for (size_t n = 0; n < poses.size() && !seen; ++n) {
+              const size_t v = (start + n) % poses.size();
+              const Eigen::Vector3f q = T_cam_base[v] * p;
+              if (q.z() <= 1e-3f) continue;
+              // Pinhole projection: a distorted camera sees a slightly different border, which
+              // only moves the edge of the seen region by a few pixels.
+              const float u = fx * q.x() / q.z() + cx, vv = fy * q.y() / q.z() + cy;
+              if (u < 0 || u >= w || vv < 0 || vv >= h) continue;
+              const Eigen::Vector3f to_cam = centres[v] - p;
+              const float dist = to_cam.norm();
+              if (index.intersect(p, to_cam / dist, skin, dist) ==
+                  std::numeric_limits<float>::infinity()) {
+                seen = true;
+                start = v;
+              }
+            }
+            if (!seen) {
+              hidden[size_t(idx)] = 1;
+              ++local;
+            }
+          }
+        unobserved += local;
+        progress.advance();
+      });
+      progress.finish();
+      r.unobserved_voxels = unobserved.load();
+      for (int64_t i = 0; i < dspec.size(); ++i)
+        if (hidden[size_t(i)]) field_grid.values()[size_t(i)] = -kFieldClamp;
+    }
+    r.seconds_visibility = since(t0);
   }
-  r.seconds_visibility = since(t0);
 
-  t0 = Clock::now();
-  r.mesh = r.unobserved_voxels > 0 ? marchingCubes(field_grid) : std::move(first);
+  auto t0 = Clock::now();
+  r.mesh = (o.surface == SurfaceSource::kDensity && r.unobserved_voxels == 0)
+               ? std::move(first)
+               : marchingCubes(field_grid);
   r.seconds_mesh += since(t0);
   r.open_edge_share = openEdgeShare(r.mesh, workspace);
 

@@ -160,10 +160,14 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
   report["trainer"] = "cpu";
   report["settings"] = o.trainer.toJson();
   report["settings"]["iterations_done"] = done;
-  report["extraction"] = {{"mesh_voxel_m", o.extraction.mesh_voxel_m},
-                          {"density_threshold", o.extraction.density_threshold},
-                          {"unobserved", o.extraction.unobserved_free ? "free" : "occupied"},
-                          {"margin_m", o.extraction.margin_m}};
+  report["extraction"] = {
+      {"mesh_voxel_m", o.extraction.mesh_voxel_m},
+      {"surface", o.extraction.surface == SurfaceSource::kDepth ? "depth" : "density"},
+      {"surface_transmittance", o.extraction.surface_transmittance},
+      {"depth_map_scale", o.extraction.depth_map_scale},
+      {"density_threshold", o.extraction.density_threshold},
+      {"unobserved", o.extraction.unobserved_free ? "free" : "occupied"},
+      {"margin_m", o.extraction.margin_m}};
   report["workspace"] = {
       {"min", {workspace->min().x(), workspace->min().y(), workspace->min().z()}},
       {"max", {workspace->max().x(), workspace->max().y(), workspace->max().z()}}};
@@ -182,6 +186,8 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
   report["pose_refinement"] = {{"enabled", o.trainer.refine_poses},
                                {"mean_correction_mm", 1e3 * stats.mean_pose_correction_m},
                                {"mean_correction_deg", stats.mean_pose_correction_deg}};
+  report["exposure"] = {{"enabled", o.trainer.learn_exposure},
+                        {"mean_abs_log_gain", stats.mean_abs_log_exposure}};
   report["mesh"] = {{"vertices", geo.mesh.vertices.size()},
                     {"triangles", geo.mesh.triangles.size()},
                     {"open_boundary_edge_share_in_workspace", geo.open_edge_share}};

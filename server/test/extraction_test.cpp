@@ -16,12 +16,18 @@ namespace {
 class AnalyticField final : public RadianceFieldTrainer {
  public:
   explicit AnalyticField(std::function<bool(const Eigen::Vector3f&)> solid)
-      : solid_(std::move(solid)) {}
+      : sigma_([solid = std::move(solid)](const Eigen::Vector3f& p) {
+          return solid(p) ? 1e5f : 1e-2f;
+        }) {}
+  // Any density (1/m).
+  struct Density {};
+  AnalyticField(Density, std::function<float(const Eigen::Vector3f&)> sigma)
+      : sigma_(std::move(sigma)) {}
   void step() override { throw std::logic_error("analytic field"); }
   const TrainingStats& stats() const override { return stats_; }
   void density(const float* xyz, int64_t n, float* sigma) const override {
     for (int64_t i = 0; i < n; ++i)
-      sigma[i] = solid_(Eigen::Vector3f(xyz[3 * i], xyz[3 * i + 1], xyz[3 * i + 2])) ? 1e5f : 1e-2f;
+      sigma[i] = sigma_(Eigen::Vector3f(xyz[3 * i], xyz[3 * i + 1], xyz[3 * i + 2]));
   }
   void render(const float*, const float*, int64_t, float*, float*) const override {
     throw std::logic_error("analytic field");
@@ -31,7 +37,7 @@ class AnalyticField final : public RadianceFieldTrainer {
   const TrainerConfig& config() const override { return config_; }
 
  private:
-  std::function<bool(const Eigen::Vector3f&)> solid_;
+  std::function<float(const Eigen::Vector3f&)> sigma_;
   TrainingStats stats_;
   SceneBox box_;
   TrainerConfig config_;
@@ -89,6 +95,46 @@ TEST(Extraction, SphereOnTableGivesItsSignedDistance) {
   EXPECT_LT(worst, 0.0025);
 }
 
+// A sphere that is only a dense shell (a radiance field need not fill an object's inside) and a
+// patch of haze no ray is stopped by. From depth maps the inside is solid and the haze free; a
+// density threshold low enough to keep the haze cannot tell them apart.
+TEST(DepthSurface, HazeIsFreeAndHollowInsidesStaySolid) {
+  const Eigen::Vector3f c(0.5f, 0.f, 0.05f);
+  const Eigen::AlignedBox3f haze(Eigen::Vector3f(0.48f, -0.095f, 0.03f),
+                                 Eigen::Vector3f(0.52f, -0.06f, 0.07f));
+  AnalyticField field(AnalyticField::Density{}, [&](const Eigen::Vector3f& p) -> float {
+    const float r = (p - c).norm();
+    if (p.z() < 0 || (r < 0.05f && r > 0.044f)) return 1e5f;
+    return haze.contains(p) ? 5.f : 1e-2f;  // 4 cm of haze: transmittance about 0.8
+  });
+  const Eigen::AlignedBox3d ws(Eigen::Vector3d(0.4, -0.1, 0.0), Eigen::Vector3d(0.6, 0.1, 0.12));
+  const GridSpec spec = GridSpec::covering(ws.min(), ws.max(), 0.004);
+  const std::vector<Eigen::Isometry3d> poses = ring(c.cast<double>(), 0.35, 0.3, 12);
+  ExtractionOptions o;
+  ASSERT_EQ(o.surface, SurfaceSource::kDepth);  // the default
+  const ExtractionResult depth = extractGeometry(field, kCamera, poses, spec, ws, o);
+  EXPECT_LT(depth.esdf.sample(c.cast<double>()), -0.04f);                   // the hollow centre
+  EXPECT_GT(depth.esdf.sample(Eigen::Vector3d(0.5, -0.08, 0.05)), 0.005f);  // the haze
+  EXPECT_GT(depth.esdf.sample(Eigen::Vector3d(0.5, 0.0, 0.11)), 0.005f);    // above the sphere
+  // The sphere's surface is where the shell starts.
+  EXPECT_NEAR(depth.esdf.sample(Eigen::Vector3d(0.5, 0.0, 0.115)), 0.015, 0.002);
+
+  o.surface = SurfaceSource::kDensity;
+  o.density_threshold = 3;
+  const ExtractionResult thr = extractGeometry(field, kCamera, poses, spec, ws, o);
+  EXPECT_LT(thr.esdf.sample(Eigen::Vector3d(0.5, -0.08, 0.05)), 0.f);  // haze is an obstacle
+
+  // A depth map stops where the transmittance falls to the level asked.
+  const GridSpec dspec = densityGridSpec(spec, ws, o);
+  const DenseGrid sigma = sampleDensity(field, dspec);
+  const DepthMaps maps = renderDepthMaps(sigma, kCamera, {poses[0]}, 0.25, 0.5);
+  const int a = int(std::lround(maps.cx)), b = int(std::lround(maps.cy));
+  const float expected = float((c.cast<double>() - poses[0].translation()).norm() - 0.05);
+  EXPECT_NEAR(maps.range_m[0][size_t(b) * maps.width + a], expected, 0.003);
+  EXPECT_THROW(renderDepthMaps(sigma, kCamera, poses, 0.0, 0.5), std::invalid_argument);
+  EXPECT_THROW(renderDepthMaps(sigma, kCamera, poses, 0.5, 1.0), std::invalid_argument);
+}
+
 // A wall stands between every camera and the box behind it.
 class HiddenBox : public ::testing::Test {
  protected:
@@ -123,7 +169,7 @@ TEST_F(HiddenBox, UnseenSpaceIsOccupiedByDefault) {
 
 TEST_F(HiddenBox, UnseenSpaceIsFreeWhenAsked) {
   const ExtractionResult r = run(true);
-  EXPECT_EQ(r.unobserved_voxels, 0);
+  EXPECT_GT(r.unobserved_voxels, 0);  // still counted, but free
   EXPECT_GT(r.esdf.sample(Eigen::Vector3d(0.6, 0.0, 0.06)), 0.03f);
   EXPECT_LT(r.esdf.sample(Eigen::Vector3d(0.51, 0.0, 0.06)), 0.f);  // inside the wall
 }

@@ -22,10 +22,32 @@ struct Mesh {
 /// Binary little-endian PLY with float vertices and int triangle indices.
 void writePly(const std::filesystem::path& path, const Mesh& mesh);
 
+/// Where the surface is taken from.
+enum class SurfaceSource {
+  /// Free space is what some training camera sees through: per camera, a depth map of where
+  /// the transmittance through the density grid falls to `surface_transmittance`; a voxel is
+  /// free when it lies in front of that depth for at least one camera, and solid otherwise
+  /// (unobserved space and the inside of objects included). Faint haze does not stop a ray, so
+  /// it does not become an obstacle, and under-dense insides stay solid.
+  kDepth,
+  /// Free space is where the density is below `density_threshold`, with a visibility pass that
+  /// makes space no camera saw (through the mesh of that threshold) solid.
+  kDensity,
+};
+
 struct ExtractionOptions {
   double mesh_voxel_m = 0.002;  ///< density sampling for marching cubes
-  double density_threshold =
-      30.0;                      ///< surface density (1/m): above is solid (by ngp_threshold_sweep)
+  SurfaceSource surface = SurfaceSource::kDepth;
+  double surface_transmittance = 0.5;  ///< kDepth: the surface is where a ray's T falls to this
+  double depth_map_scale = 0.5;        ///< kDepth: depth-map resolution, share of the camera's
+  /// kDepth: a voxel is free when this many cameras see past it. One camera is enough in
+  /// principle; more keep one camera's pose error or a ray slipping past an edge from carving.
+  int carve_views = 3;
+  /// kDepth: within this distance in front of the carved surface the density threshold
+  /// decides (0: the carved surface alone).
+  double density_band_m = 0.0;
+  double density_threshold = 30.0;  ///< kDensity: surface density (1/m); kDepth: hidden space below
+                                    ///< it is free when `unobserved_free` (by ngp_threshold_sweep)
   bool unobserved_free = false;  ///< space no camera saw is occupied unless this is set
   double margin_m = 0.02;        ///< density grid beyond the ESDF grid and workspace
 };
@@ -34,11 +56,24 @@ struct ExtractionResult {
   Mesh mesh;
   DenseGrid occupancy;  ///< the signed field on the density grid: negative is solid
   DenseGrid esdf;
-  int64_t unobserved_voxels = 0;  ///< density-free voxels no camera saw
+  int64_t unobserved_voxels = 0;  ///< voxels below the density threshold that no camera saw
   int64_t density_voxels = 0;
   double open_edge_share = 0;  ///< of the mesh edges inside the workspace
   double seconds_density = 0, seconds_mesh = 0, seconds_visibility = 0, seconds_esdf = 0;
 };
+
+/// The depth maps of SurfaceSource::kDepth: for each pose, a pinhole camera of `camera`'s
+/// field of view at `scale` of its resolution; each pixel holds the distance from the camera
+/// centre along its ray to where the transmittance through `density` (1/m, trilinear) falls to
+/// `transmittance`, or +infinity where the ray leaves the grid first.
+struct DepthMaps {
+  int width = 0, height = 0;
+  double fx = 0, fy = 0, cx = 0, cy = 0;
+  std::vector<std::vector<float>> range_m;  ///< per pose, row-major
+};
+DepthMaps renderDepthMaps(const DenseGrid& density, const CameraIntrinsics& camera,
+                          const std::vector<Eigen::Isometry3d>& camera_poses, double scale,
+                          double transmittance);
 
 /// Density of the trained field on a grid (parallel, with a progress bar).
 DenseGrid sampleDensity(const RadianceFieldTrainer& field, const GridSpec& spec);
@@ -48,6 +83,17 @@ Mesh marchingCubes(const DenseGrid& field);
 
 /// Share of the mesh's edges, with their midpoint inside `box`, that only one triangle uses.
 double openEdgeShare(const Mesh& mesh, const Eigen::AlignedBox3d& box);
+
+/// Mesh and ESDF from a density grid already sampled (1/m, covering the workspace and
+/// `esdf_spec` with a margin): the chain after sampleDensity().
+ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& camera,
+                                    const std::vector<Eigen::Isometry3d>& camera_poses,
+                                    const GridSpec& esdf_spec, const Eigen::AlignedBox3d& workspace,
+                                    const ExtractionOptions& options);
+
+/// The grid extractGeometry() samples the density on.
+GridSpec densityGridSpec(const GridSpec& esdf_spec, const Eigen::AlignedBox3d& workspace,
+                         const ExtractionOptions& options);
 
 /// The whole chain on the ESDF grid `esdf_spec`.
 ExtractionResult extractGeometry(const RadianceFieldTrainer& field, const CameraIntrinsics& camera,

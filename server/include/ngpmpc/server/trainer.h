@@ -57,6 +57,11 @@ struct TrainerConfig {
   double pose_learning_rate = 5e-5;  // 2e-4 made the poses worse (docs/RESULTS.md)
   double pose_start_fraction = 0.2;  ///< share of the iterations before poses start to move
 
+  // Per-frame exposure: a learned gain per colour channel and frame on the rendered colour, so
+  // that auto-exposure and white-balance drift between frames are not explained by floaters.
+  bool learn_exposure = true;
+  double exposure_learning_rate = 1e-3;  ///< Adam rate of the log gains
+
   uint64_t seed = 1;
   std::string validate() const;
   nlohmann::json toJson() const;
@@ -97,6 +102,7 @@ struct TrainingStats {
   double occupied_share = 1;  ///< of the cascade-0 occupancy cells
   double samples_per_second = 0;
   double mean_pose_correction_m = 0, mean_pose_correction_deg = 0;
+  double mean_abs_log_exposure = 0;  ///< of the per-frame exposure gains
   /// Seconds spent in each phase, summed over all steps so far.
   double seconds_occupancy = 0, seconds_march = 0, seconds_encode = 0, seconds_density_mlp = 0,
          seconds_color = 0, seconds_backward = 0, seconds_hash_backward = 0, seconds_adam = 0;
