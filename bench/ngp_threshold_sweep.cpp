@@ -4,11 +4,12 @@
 //
 //   ngp_threshold_sweep SCENE.json DIR/transforms.json [iterations] [thresholds...]
 //   environment: NGP_SWEEP_PLOTS=DIR (slices), NGP_SWEEP_NO_POSES=1, NGP_SWEEP_POSE_LR=RATE,
-//   NGP_SWEEP_DISTORTION=WEIGHT, NGP_SWEEP_EXPOSURE_LR=RATE (0: off), NGP_SWEEP_UNOBSERVED=both,
-//   NGP_SWEEP_TRANSMITTANCE=T1,T2,... (depth-map surfaces scored, default 0.5; "none" for none),
-//   NGP_SWEEP_DEPTH_SCALE=S, NGP_SWEEP_CARVE_VIEWS=K, NGP_SWEEP_BAND=M,
-//   NGP_SWEEP_BAND_THRESHOLD=1/m, NGP_SWEEP_SAVE=DIR (the density grid and refined poses after
-//   training), NGP_SWEEP_FROM=DIR (score those instead of training)
+//   NGP_SWEEP_DISTORTION=WEIGHT, NGP_SWEEP_EXPOSURE_LR=RATE (0: off), NGP_SWEEP_SEED=N,
+//   NGP_SWEEP_UNOBSERVED=both, NGP_SWEEP_TRANSMITTANCE=T1,T2,... (depth-map surfaces scored,
+//   default 0.5; "none" for none), NGP_SWEEP_DEPTH_SCALE=S, NGP_SWEEP_CARVE_VIEWS=K,
+//   NGP_SWEEP_BAND=M, NGP_SWEEP_BAND_THRESHOLD=1/m, NGP_SWEEP_QUANTILE=Q, NGP_SWEEP_TRUNC=M,
+//   NGP_SWEEP_SAVE=DIR (the density grid and refined poses after training), NGP_SWEEP_FROM=DIR
+//   (score those instead of training)
 
 #include <cmath>
 #include <cstdlib>
@@ -47,6 +48,7 @@ int main(int argc, char** argv) {
   const char* plots = std::getenv("NGP_SWEEP_PLOTS");
   if (const char* e = std::getenv("NGP_SWEEP_POSE_LR")) config.pose_learning_rate = std::atof(e);
   if (const char* e = std::getenv("NGP_SWEEP_DISTORTION")) config.distortion_weight = std::atof(e);
+  if (const char* e = std::getenv("NGP_SWEEP_SEED")) config.seed = std::strtoull(e, nullptr, 10);
   if (const char* e = std::getenv("NGP_SWEEP_EXPOSURE_LR")) {
     config.exposure_learning_rate = std::atof(e);
     config.learn_exposure = config.exposure_learning_rate > 0;
@@ -159,8 +161,8 @@ int main(int argc, char** argv) {
   }
   std::printf(
       "| surface | collision_pct | misclassification_pct | mean_l1_cm | max_l1_cm | unobserved | "
-      "extraction s |\n");
-  std::printf("| --- | --- | --- | --- | --- | --- | --- |\n");
+      "extraction s | wrong: solid at border / solid below 1 cm / other solid / free |\n");
+  std::printf("| --- | --- | --- | --- | --- | --- | --- | --- |\n");
   // NGP_SWEEP_UNOBSERVED=both also scores every row with unobserved space free.
   const char* unobserved = std::getenv("NGP_SWEEP_UNOBSERVED");
   const bool both = unobserved && std::string(unobserved) == "both";
@@ -172,6 +174,8 @@ int main(int argc, char** argv) {
     if (const char* e = std::getenv("NGP_SWEEP_DEPTH_SCALE")) eo.depth_map_scale = std::atof(e);
     if (const char* e = std::getenv("NGP_SWEEP_CARVE_VIEWS")) eo.carve_views = std::atoi(e);
     if (const char* e = std::getenv("NGP_SWEEP_BAND")) eo.density_band_m = std::atof(e);
+    if (const char* e = std::getenv("NGP_SWEEP_QUANTILE")) eo.fusion_quantile = std::atof(e);
+    if (const char* e = std::getenv("NGP_SWEEP_TRUNC")) eo.fusion_truncation_m = std::atof(e);
     if (const char* e = std::getenv("NGP_SWEEP_BAND_THRESHOLD"))
       eo.density_threshold = std::atof(e);
     rows.push_back(eo);
@@ -196,6 +200,31 @@ int main(int argc, char** argv) {
     const double s = bench::seconds(
         [&] { r = server::extractFromDensity(density, camera, poses, spec, ws, eo); });
     const sim::EsdfMetrics m = sim::computeEsdfMetrics(truth, r.esdf);
+    // Where the wrong signs are: false solid near the workspace's xy border (3 cm), false solid
+    // within 1 cm above the table, other false solid, and false free (percent of all points).
+    double border = 0, low = 0, other = 0, false_free = 0;
+    int64_t solid_by_z[10] = {0}, free_by_z[10] = {0}, free_by_depth[10] = {0};
+    for (int i = 0; i < spec.dims.x(); ++i)
+      for (int j = 0; j < spec.dims.y(); ++j)
+        for (int k = 0; k < spec.dims.z(); ++k) {
+          const Eigen::Vector3d p = spec.point(i, j, k);
+          const float g = truth.at(i, j, k), q = r.esdf.sample(p);
+          if (g < 0) ++solid_by_z[std::clamp(int(p.z() / 0.025), 0, 9)];
+          if ((g < 0) == (q < 0)) continue;
+          if (g < 0) {
+            ++false_free;
+            ++free_by_z[std::clamp(int(p.z() / 0.025), 0, 9)];
+            ++free_by_depth[std::clamp(int(-g / 0.002), 0, 9)];
+          } else if ((p.head<2>() - ws.min().head<2>()).minCoeff() < 0.03 ||
+                     (ws.max().head<2>() - p.head<2>()).minCoeff() < 0.03) {
+            ++border;
+          } else if (p.z() < 0.01) {
+            ++low;
+          } else {
+            ++other;
+          }
+        }
+    const double all = 0.01 * double(spec.size());
     if (plots) {
       std::filesystem::create_directories(plots);
       for (double z : {0.01, 0.07})
@@ -205,9 +234,19 @@ int main(int argc, char** argv) {
                           z);
     }
     std::printf(
-        "| %s | %.3f | %.3f | %.3f | %.3f | %.2f %% | %.1f |\n", label.c_str(), m.collision_pct,
-        m.misclassification_pct, m.mean_l1_cm, m.max_l1_cm,
-        100.0 * double(r.unobserved_voxels) / double(std::max<int64_t>(1, r.density_voxels)), s);
+        "| %s | %.3f | %.3f | %.3f | %.3f | %.2f %% | %.1f | %.2f / %.2f / %.2f / %.2f |\n",
+        label.c_str(), m.collision_pct, m.misclassification_pct, m.mean_l1_cm, m.max_l1_cm,
+        100.0 * double(r.unobserved_voxels) / double(std::max<int64_t>(1, r.density_voxels)), s,
+        border / all, low / all, other / all, false_free / all);
+    if (const char* e = std::getenv("NGP_SWEEP_DEPTH_CHECK"); e && *e == '1') {
+      std::printf("  collision by height (2.5 cm bins, %%):");
+      for (int z = 0; z < 10; ++z)
+        std::printf(" %.1f",
+                    100.0 * double(free_by_z[z]) / double(std::max<int64_t>(1, solid_by_z[z])));
+      std::printf("\n  predicted-free solid points by depth inside (2 mm bins):");
+      for (int64_t n : free_by_depth) std::printf(" %ld", long(n));
+      std::printf("\n");
+    }
     std::fflush(stdout);
   }
   return 0;

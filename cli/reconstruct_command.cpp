@@ -11,7 +11,7 @@ Runner addReconstructCommand(CLI::App& app) {
       "reconstruct",
       "offline NGP: posed RGB images to OUT/mesh.ply, OUT/esdf.vdb, OUT/report.json");
   struct Args {
-    std::string transforms, out, workspace, unobserved = "occupied", surface = "depth";
+    std::string transforms, out, workspace, unobserved = "occupied", surface = "density";
     server::ReconstructOptions o;
     bool no_pose_refinement = false;
   };
@@ -55,6 +55,15 @@ Runner addReconstructCommand(CLI::App& app) {
   cmd->add_option("--depth-map-scale", a->o.extraction.depth_map_scale,
                   "depth surface: depth-map resolution as a share of the camera's")
       ->check(CLI::Range(0.05, 1.0))
+      ->capture_default_str();
+  cmd->add_option("--carve-views", a->o.extraction.carve_views,
+                  "depth surface: cameras that must see past a voxel for it to be free")
+      ->check(CLI::Range(1, 16))
+      ->capture_default_str();
+  cmd->add_option("--fusion-quantile", a->o.extraction.fusion_quantile,
+                  "depth surface: below 1, the quantile of the cameras' truncated distances "
+                  "ahead of their surfaces instead of carving")
+      ->check(CLI::Range(0.01, 1.0))
       ->capture_default_str();
   cmd->add_option("--density-threshold", a->o.extraction.density_threshold,
                   "density surface: surface density (1/m); depth surface with --unobserved free: "

@@ -319,9 +319,16 @@ ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& c
     const float band = float(o.density_band_m / o.mesh_voxel_m);
     std::atomic<int64_t> unobserved{0};
     tbb::enumerable_thread_specific<size_t> last_view(0);
+    tbb::enumerable_thread_specific<std::vector<float>> observations;
+    const bool fuse = o.fusion_quantile < 1;
+    if (!(o.fusion_quantile > 0 && o.fusion_quantile <= 1))
+      throw std::invalid_argument("fusion_quantile must be in (0, 1], got " +
+                                  std::to_string(o.fusion_quantile));
+    const float trunc = float(o.fusion_truncation_m / o.mesh_voxel_m);
     Progress progress("carving", nx, "slices");
     tbb::parallel_for(0, nx, [&](int i) {
       size_t& start = last_view.local();
+      std::vector<float>& obs = observations.local();
       int64_t local = 0;
       for (int j = 0; j < ny; ++j)
         for (int k = 0; k < nz; ++k) {
@@ -329,7 +336,8 @@ ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& c
           // The `views` largest distances ahead of the surface, in decreasing order.
           float top[kMaxCarveViews];
           std::fill(top, top + views, -kFieldClamp);
-          for (size_t m = 0; m < poses.size() && top[views - 1] < kFieldClamp; ++m) {
+          obs.clear();
+          for (size_t m = 0; m < poses.size() && (fuse || top[views - 1] < kFieldClamp); ++m) {
             const size_t view = (start + m) % poses.size();
             const Eigen::Vector3f q = T_cam_base[view] * p;
             if (q.z() <= 1e-3f) continue;
@@ -350,12 +358,25 @@ ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& c
               depth = (1 - fw) * ((1 - fu) * d00 + fu * d01) + fw * ((1 - fu) * d10 + fu * d11);
             }
             float ahead = std::min((depth - (p - centres[view]).norm()) / voxel, kFieldClamp);
+            if (fuse) {
+              // Far behind this camera's surface it tells nothing (occluded).
+              if (ahead > -trunc) obs.push_back(std::min(ahead, trunc));
+              continue;
+            }
             if (ahead <= top[views - 1]) continue;
             if (ahead > 0) start = view;
             for (int q = 0; q < views; ++q)
               if (ahead > top[q]) std::swap(ahead, top[q]);
           }
           float carved = top[views - 1];
+          if (fuse) {
+            carved = -kFieldClamp;
+            if (!obs.empty()) {
+              const auto at = obs.begin() + long(o.fusion_quantile * double(obs.size() - 1));
+              std::nth_element(obs.begin(), at, obs.end());
+              carved = *at;
+            }
+          }
           const float sigma = density.values()[size_t(dspec.index(i, j, k))];
           // Near the carved surface, the density decides (when asked).
           if (band > 0) carved = std::max(carved - band, std::min(carved, logField(sigma)));

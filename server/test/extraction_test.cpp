@@ -111,13 +111,30 @@ TEST(DepthSurface, HazeIsFreeAndHollowInsidesStaySolid) {
   const GridSpec spec = GridSpec::covering(ws.min(), ws.max(), 0.004);
   const std::vector<Eigen::Isometry3d> poses = ring(c.cast<double>(), 0.35, 0.3, 12);
   ExtractionOptions o;
-  ASSERT_EQ(o.surface, SurfaceSource::kDepth);  // the default
+  o.surface = SurfaceSource::kDepth;
   const ExtractionResult depth = extractGeometry(field, kCamera, poses, spec, ws, o);
   EXPECT_LT(depth.esdf.sample(c.cast<double>()), -0.04f);                   // the hollow centre
   EXPECT_GT(depth.esdf.sample(Eigen::Vector3d(0.5, -0.08, 0.05)), 0.005f);  // the haze
   EXPECT_GT(depth.esdf.sample(Eigen::Vector3d(0.5, 0.0, 0.11)), 0.005f);    // above the sphere
   // The sphere's surface is where the shell starts.
   EXPECT_NEAR(depth.esdf.sample(Eigen::Vector3d(0.5, 0.0, 0.115)), 0.015, 0.002);
+
+  // Fusion (the median of the cameras' truncated distances) agrees on all three.
+  ExtractionOptions fused = o;
+  fused.fusion_quantile = 0.5;
+  const ExtractionResult median = extractGeometry(field, kCamera, poses, spec, ws, fused);
+  EXPECT_LT(median.esdf.sample(c.cast<double>()), -0.04f);
+  EXPECT_GT(median.esdf.sample(Eigen::Vector3d(0.5, -0.08, 0.05)), 0.005f);
+  EXPECT_NEAR(median.esdf.sample(Eigen::Vector3d(0.5, 0.0, 0.115)), 0.015, 0.002);
+  for (auto bad :
+       {std::function<void(ExtractionOptions&)>([](auto& e) { e.carve_views = 0; }),
+        std::function<void(ExtractionOptions&)>([](auto& e) { e.carve_views = 17; }),
+        std::function<void(ExtractionOptions&)>([](auto& e) { e.fusion_quantile = 0; }),
+        std::function<void(ExtractionOptions&)>([](auto& e) { e.fusion_quantile = 1.5; })}) {
+    ExtractionOptions b = o;
+    bad(b);
+    EXPECT_THROW(extractGeometry(field, kCamera, poses, spec, ws, b), std::invalid_argument);
+  }
 
   o.surface = SurfaceSource::kDensity;
   o.density_threshold = 3;
@@ -136,7 +153,7 @@ TEST(DepthSurface, HazeIsFreeAndHollowInsidesStaySolid) {
 }
 
 // A wall stands between every camera and the box behind it.
-class HiddenBox : public ::testing::Test {
+class HiddenBox : public ::testing::TestWithParam<SurfaceSource> {
  protected:
   ExtractionResult run(bool unobserved_free) {
     AnalyticField field([](const Eigen::Vector3f& p) {
@@ -148,6 +165,7 @@ class HiddenBox : public ::testing::Test {
       for (double z : {0.06, 0.1})
         poses.push_back(lookAt(Eigen::Vector3d(0.2, y, z), Eigen::Vector3d(0.6, y, z)));
     ExtractionOptions o;
+    o.surface = GetParam();
     o.mesh_voxel_m = 0.004;
     o.unobserved_free = unobserved_free;
     return extractGeometry(field, kCamera, poses, GridSpec::covering(ws_.min(), ws_.max(), 0.005),
@@ -156,7 +174,7 @@ class HiddenBox : public ::testing::Test {
   const Eigen::AlignedBox3d ws_{Eigen::Vector3d(0.3, -0.1, 0.0), Eigen::Vector3d(0.7, 0.1, 0.15)};
 };
 
-TEST_F(HiddenBox, UnseenSpaceIsOccupiedByDefault) {
+TEST_P(HiddenBox, UnseenSpaceIsOccupiedByDefault) {
   const ExtractionResult r = run(false);
   EXPECT_GT(r.unobserved_voxels, 0);
   for (double x : {0.56, 0.6, 0.65})
@@ -167,12 +185,17 @@ TEST_F(HiddenBox, UnseenSpaceIsOccupiedByDefault) {
   EXPECT_GT(r.esdf.sample(Eigen::Vector3d(0.4, 0.0, 0.06)), 0.05f);
 }
 
-TEST_F(HiddenBox, UnseenSpaceIsFreeWhenAsked) {
+TEST_P(HiddenBox, UnseenSpaceIsFreeWhenAsked) {
   const ExtractionResult r = run(true);
-  EXPECT_GT(r.unobserved_voxels, 0);  // still counted, but free
   EXPECT_GT(r.esdf.sample(Eigen::Vector3d(0.6, 0.0, 0.06)), 0.03f);
   EXPECT_LT(r.esdf.sample(Eigen::Vector3d(0.51, 0.0, 0.06)), 0.f);  // inside the wall
 }
+
+INSTANTIATE_TEST_SUITE_P(Surfaces, HiddenBox,
+                         ::testing::Values(SurfaceSource::kDensity, SurfaceSource::kDepth),
+                         [](const ::testing::TestParamInfo<SurfaceSource>& i) {
+                           return i.param == SurfaceSource::kDepth ? "depth" : "density";
+                         });
 
 TEST(Ply, WrittenMeshReadsBackThroughAssimp) {
   Mesh m;

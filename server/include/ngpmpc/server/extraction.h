@@ -36,20 +36,25 @@ enum class SurfaceSource {
 };
 
 struct ExtractionOptions {
-  double mesh_voxel_m = 0.002;  ///< density sampling for marching cubes
-  SurfaceSource surface = SurfaceSource::kDepth;
+  double mesh_voxel_m = 0.002;                      ///< density sampling for marching cubes
+  SurfaceSource surface = SurfaceSource::kDensity;  ///< by ngp_threshold_sweep (docs/RESULTS.md)
   double surface_transmittance = 0.5;  ///< kDepth: the surface is where a ray's T falls to this
   double depth_map_scale = 0.5;        ///< kDepth: depth-map resolution, share of the camera's
   /// kDepth: a voxel is free when this many cameras see past it. One camera is enough in
   /// principle; more keep one camera's pose error or a ray slipping past an edge from carving.
   int carve_views = 3;
+  /// kDepth: below 1, fusion instead of carving: the voxel's value is this quantile of the
+  /// signed distances ahead of the surface (truncated at `fusion_truncation_m`) over the cameras
+  /// that see it or see a surface less than that far in front of it.
+  double fusion_quantile = 1.0;
+  double fusion_truncation_m = 0.008;
   /// kDepth: within this distance in front of the carved surface the density threshold
   /// decides (0: the carved surface alone).
   double density_band_m = 0.0;
   double density_threshold = 30.0;  ///< kDensity: surface density (1/m); kDepth: hidden space below
                                     ///< it is free when `unobserved_free` (by ngp_threshold_sweep)
-  bool unobserved_free = false;  ///< space no camera saw is occupied unless this is set
-  double margin_m = 0.02;        ///< density grid beyond the ESDF grid and workspace
+  bool unobserved_free = false;     ///< space no camera saw is occupied unless this is set
+  double margin_m = 0.02;           ///< density grid beyond the ESDF grid and workspace
 };
 
 struct ExtractionResult {
