@@ -4,12 +4,12 @@
 //
 //   ngp_threshold_sweep SCENE.json DIR/transforms.json [iterations] [thresholds...]
 //   environment: NGP_SWEEP_PLOTS=DIR (slices), NGP_SWEEP_NO_POSES=1, NGP_SWEEP_POSE_LR=RATE,
-//   NGP_SWEEP_DISTORTION=WEIGHT, NGP_SWEEP_EXPOSURE_LR=RATE (0: off), NGP_SWEEP_SEED=N,
-//   NGP_SWEEP_UNOBSERVED=both, NGP_SWEEP_TRANSMITTANCE=T1,T2,... (depth-map surfaces scored,
-//   default 0.5; "none" for none), NGP_SWEEP_DEPTH_SCALE=S, NGP_SWEEP_CARVE_VIEWS=K,
-//   NGP_SWEEP_BAND=M, NGP_SWEEP_BAND_THRESHOLD=1/m, NGP_SWEEP_QUANTILE=Q, NGP_SWEEP_TRUNC=M,
-//   NGP_SWEEP_SAVE=DIR (the density grid and refined poses after training), NGP_SWEEP_FROM=DIR
-//   (score those instead of training)
+//   NGP_SWEEP_DISTORTION=WEIGHT, NGP_SWEEP_SPARSITY=WEIGHT, NGP_SWEEP_EXPOSURE_LR=RATE (0: off),
+//   NGP_SWEEP_SEED=N, NGP_SWEEP_UNOBSERVED=both, NGP_SWEEP_TRANSMITTANCE=T1,T2,... (depth-map
+//   surfaces scored, default 0.5; "none" for none), NGP_SWEEP_DEPTH_SCALE=S,
+//   NGP_SWEEP_CARVE_VIEWS=K, NGP_SWEEP_BAND=M, NGP_SWEEP_BAND_THRESHOLD=1/m, NGP_SWEEP_QUANTILE=Q,
+//   NGP_SWEEP_TRUNC=M, NGP_SWEEP_SAVE=DIR (the density grid and refined poses after training),
+//   NGP_SWEEP_FROM=DIR (score those instead of training)
 
 #include <cmath>
 #include <cstdlib>
@@ -48,6 +48,7 @@ int main(int argc, char** argv) {
   const char* plots = std::getenv("NGP_SWEEP_PLOTS");
   if (const char* e = std::getenv("NGP_SWEEP_POSE_LR")) config.pose_learning_rate = std::atof(e);
   if (const char* e = std::getenv("NGP_SWEEP_DISTORTION")) config.distortion_weight = std::atof(e);
+  if (const char* e = std::getenv("NGP_SWEEP_SPARSITY")) config.sparsity_weight = std::atof(e);
   if (const char* e = std::getenv("NGP_SWEEP_SEED")) config.seed = std::strtoull(e, nullptr, 10);
   if (const char* e = std::getenv("NGP_SWEEP_EXPOSURE_LR")) {
     config.exposure_learning_rate = std::atof(e);

@@ -147,6 +147,7 @@ std::string TrainerConfig::validate() const {
     return "target_samples_per_ray must be in [0, max_samples_per_ray]";
   if (!(distortion_weight >= 0) || distortion_weight > 10)
     return "distortion_weight must be in [0, 10]";
+  if (!(sparsity_weight >= 0) || sparsity_weight > 1) return "sparsity_weight must be in [0, 1]";
   if (!(outer_step_cells >= 0) || outer_step_cells > 8) return "outer_step_cells must be in [0, 8]";
   if (!(pose_learning_rate >= 0)) return "pose_learning_rate must be >= 0";
   if (!(exposure_learning_rate >= 0) || exposure_learning_rate > 0.1)
@@ -183,6 +184,7 @@ nlohmann::json TrainerConfig::toJson() const {
        {{"start_levels", coarse_to_fine_start_levels}, {"fraction", coarse_to_fine_fraction}}},
       {"start_at_foreground", start_at_foreground},
       {"distortion_weight", distortion_weight},
+      {"sparsity_weight", sparsity_weight},
       {"outer_step_cells", outer_step_cells},
       {"transmittance_stop", transmittance_stop},
       {"refine_poses", refine_poses},
@@ -794,6 +796,7 @@ double CpuTrainer::backward(int64_t rays, int64_t compacted) {
   Batch& b = batch_;
   const float scale = 2.f / (3.f * float(rays));
   const float distortion_scale = float(config_.distortion_weight) / float(rays);
+  const float sparsity_scale = float(config_.sparsity_weight) / float(rays);
   const bool learn_exposure = config_.learn_exposure;
   // Compositing: C = sum_i T_i alpha_i c_i + T_end bg with alpha_i = 1 - exp(-sigma_i dt_i).
   // dC/dc_i = w_i; dC/dsigma_i = dt_i (T_{i+1} c_i - S_i), S_i the colour composited behind i.
@@ -820,6 +823,8 @@ double CpuTrainer::backward(int64_t rays, int64_t compacted) {
         compositeRayBackward(&b.sigma[s0], &b.dt[s0], rgb, n, C, g, &b.d_sigma[j0], d_rgb);
         if (distortion_scale > 0)
           distortionLoss(&b.sigma[s0], &b.dt[s0], &b.t[s0], n, distortion_scale, &b.d_sigma[j0]);
+        if (sparsity_scale > 0)
+          for (int64_t i = 0; i < n; ++i) b.d_sigma[j0 + i] += sparsity_scale * b.dt[s0 + i];
         for (int64_t i = 0; i < n; ++i) {
           // Through the sigmoid of the colour and the exponential of the density.
           for (int a = 0; a < 3; ++a) d_rgb[3 * i + a] *= rgb[3 * i + a] * (1 - rgb[3 * i + a]);

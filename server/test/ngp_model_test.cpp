@@ -307,6 +307,34 @@ TEST(CpuTrainer, FixedSeedGivesIdenticalResultsOnAnyThreadCount) {
   EXPECT_LT(l1.back() + l1[l1.size() - 2], l1[0] + l1[1]);
 }
 
+// The sparsity loss makes density that the images do not need cost something: after the same
+// steps, the air above the sphere is emptier with it than without.
+TEST(CpuTrainer, SparsityLossEmptiesTheAir) {
+  const auto scan = test::renderSphereScan("ngpmpc_sparsity", 6, 64, 48);
+  const ScanDataset d = readTransformsJson(scan);
+  auto airDensity = [&](double weight) {
+    TrainerConfig c = tinyConfig();
+    c.sparsity_weight = weight;
+    auto t =
+        makeCpuTrainer(c, loadTrainingData(scan, d),
+                       SceneBox::aroundWorkspace(Eigen::AlignedBox3d(
+                           Eigen::Vector3d(0.35, -0.15, 0.0), Eigen::Vector3d(0.65, 0.15, 0.15))));
+    for (int i = 0; i < c.iterations; ++i) t->step();
+    std::vector<float> xyz, sigma(100);
+    for (int i = 0; i < 100; ++i) {
+      xyz.push_back(0.38f + 0.0024f * float(i));
+      xyz.push_back(0.01f * float(i % 11) - 0.05f);
+      xyz.push_back(0.125f);  // above the sphere (top at 0.1 m), below the box's top
+    }
+    t->density(xyz.data(), 100, sigma.data());
+    double mean = 0;
+    for (float s : sigma) mean += s;
+    return mean / 100;
+  };
+  const double without = airDensity(0), with = airDensity(1e-2);
+  EXPECT_LT(with, 0.75 * without) << "without " << without << " with " << with;
+}
+
 TEST(CpuTrainer, RefusesBadConfiguration) {
   TrainerConfig c;
   c.samples_per_batch = 10;
@@ -314,6 +342,12 @@ TEST(CpuTrainer, RefusesBadConfiguration) {
   d.views.resize(1);
   EXPECT_THROW(makeCpuTrainer(c, d, SceneBox{}), std::invalid_argument);
   EXPECT_THROW(makeCpuTrainer(TrainerConfig{}, TrainingData{}, SceneBox{}), std::invalid_argument);
+  TrainerConfig s;
+  s.sparsity_weight = -1;
+  EXPECT_NE(s.validate().find("sparsity_weight"), std::string::npos);
+  s = TrainerConfig{};
+  s.exposure_learning_rate = 1;
+  EXPECT_NE(s.validate().find("exposure_learning_rate"), std::string::npos);
 }
 
 // --- bad datasets ------------------------------------------------------------------------------

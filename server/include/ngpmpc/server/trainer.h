@@ -35,6 +35,9 @@ struct TrainerConfig {
   int coarse_to_fine_start_levels = 4;   ///< hash levels trained from the start (all: off)
   double coarse_to_fine_fraction = 0.5;  ///< share of the iterations until every level is on
   double distortion_weight = 0;          ///< of Mip-NeRF 360's distortion loss (1/m), against haze
+  /// Of a sparsity loss: the optical depth of each ray's kept samples, sum sigma_i dt_i, averaged
+  /// over the rays. Haze of the table's colour costs nothing photometrically; this makes it cost.
+  double sparsity_weight = 2e-5;  ///< by ngp_threshold_sweep (docs/RESULTS.md); 1e-4 thins objects
 
   // Occupancy grid: cascades of res^3 cells, cascade c covers 2^c times the foreground cube.
   int occupancy_resolution = 128;
