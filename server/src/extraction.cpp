@@ -295,6 +295,13 @@ ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& c
   };
   DenseGrid field_grid(dspec);
   Mesh first;
+  // Both visibility rules project voxels into the training cameras.
+  std::vector<Eigen::Isometry3f> T_cam_base;
+  std::vector<Eigen::Vector3f> centres;
+  for (const Eigen::Isometry3d& T : poses) {
+    T_cam_base.push_back(T.inverse().cast<float>());
+    centres.push_back(T.translation().cast<float>());
+  }
 
   if (o.surface == SurfaceSource::kDepth) {
     auto t0 = Clock::now();
@@ -303,12 +310,6 @@ ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& c
     // For each voxel, how far in front of the surface the camera that sees deepest past it puts
     // it (voxels, clamped): positive is free, negative is behind every surface or out of every
     // view.
-    std::vector<Eigen::Isometry3f> T_cam_base;
-    std::vector<Eigen::Vector3f> centres;
-    for (const Eigen::Isometry3d& T : poses) {
-      T_cam_base.push_back(T.inverse().cast<float>());
-      centres.push_back(T.translation().cast<float>());
-    }
     const float fx = float(maps.fx), fy = float(maps.fy), cx = float(maps.cx), cy = float(maps.cy);
     const float umax = float(maps.width - 1), vmax = float(maps.height - 1);
     const float voxel = float(o.mesh_voxel_m), jump = 4 * voxel;
@@ -404,12 +405,6 @@ ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& c
     t0 = Clock::now();
     if (!o.unobserved_free && !first.triangles.empty()) {
       const MeshIndex index(first.vertices, first.triangles);
-      std::vector<Eigen::Isometry3f> T_cam_base;
-      std::vector<Eigen::Vector3f> centres;
-      for (const Eigen::Isometry3d& T : poses) {
-        T_cam_base.push_back(T.inverse().cast<float>());
-        centres.push_back(T.translation().cast<float>());
-      }
       const float fx = float(camera.fx), fy = float(camera.fy), cx = float(camera.cx),
                   cy = float(camera.cy);
       const float w = float(camera.width), h = float(camera.height);
