@@ -187,6 +187,12 @@ TEST_P(HiddenBox, UnseenSpaceIsOccupiedByDefault) {
 
 TEST_P(HiddenBox, UnseenSpaceIsFreeWhenAsked) {
   const ExtractionResult r = run(true);
+  // The density rule skips the visibility pass when unseen space is free; the depth rule still
+  // counts what no camera saw past.
+  if (GetParam() == SurfaceSource::kDensity)
+    EXPECT_EQ(r.unobserved_voxels, 0);
+  else
+    EXPECT_GT(r.unobserved_voxels, 0);
   EXPECT_GT(r.esdf.sample(Eigen::Vector3d(0.6, 0.0, 0.06)), 0.03f);
   EXPECT_LT(r.esdf.sample(Eigen::Vector3d(0.51, 0.0, 0.06)), 0.f);  // inside the wall
 }
