@@ -9,7 +9,9 @@
 //   surfaces scored, default 0.5; "none" for none), NGP_SWEEP_DEPTH_SCALE=S,
 //   NGP_SWEEP_CARVE_VIEWS=K, NGP_SWEEP_BAND=M, NGP_SWEEP_BAND_THRESHOLD=1/m, NGP_SWEEP_QUANTILE=Q,
 //   NGP_SWEEP_TRUNC=M, NGP_SWEEP_SAVE=DIR (the density grid and refined poses after training),
-//   NGP_SWEEP_FROM=DIR (score those instead of training)
+//   NGP_SWEEP_FROM=DIR (score those instead of training), NGP_SWEEP_CONTROL=PAIRS (Table II on
+//   each row's ESDF: success, penetration, and how many runs found a guide; with
+//   NGP_SWEEP_CONTROL_RUNS=1 every failed run), NGP_SWEEP_WRITE=DIR (each row's ESDF and field)
 
 #include <cmath>
 #include <cstdlib>
@@ -19,8 +21,10 @@
 
 #include "bench_util.h"
 #include "ngpmpc/common/progress.h"
+#include "ngpmpc/robot/esdf_map.h"
 #include "ngpmpc/server/extraction.h"
 #include "ngpmpc/server/reconstruct.h"
+#include "ngpmpc/sim/control_eval.h"
 #include "ngpmpc/sim/ground_truth.h"
 #include "ngpmpc/sim/metrics.h"
 #include "ngpmpc/sim/plots.h"
@@ -58,14 +62,17 @@ int main(int argc, char** argv) {
   for (int i = 4; i < argc; ++i) thresholds.push_back(std::atof(argv[i]));
   if (thresholds.empty()) thresholds = {10, 30, 100};
   std::vector<double> transmittances = {0.5};
-  if (const char* e = std::getenv("NGP_SWEEP_TRANSMITTANCE")) {
-    transmittances.clear();
-    for (std::string rest = e; !rest.empty() && rest != "none";) {
+  // A comma-separated list of numbers ("none": empty).
+  auto numbers = [](const char* text) {
+    std::vector<double> out;
+    for (std::string rest = text; !rest.empty() && rest != "none";) {
       const size_t comma = rest.find(',');
-      transmittances.push_back(std::atof(rest.substr(0, comma).c_str()));
+      out.push_back(std::atof(rest.substr(0, comma).c_str()));
       rest = comma == std::string::npos ? "" : rest.substr(comma + 1);
     }
-  }
+    return out;
+  };
+  if (const char* e = std::getenv("NGP_SWEEP_TRANSMITTANCE")) transmittances = numbers(e);
   const Eigen::AlignedBox3d ws(scene.workspace_min, scene.workspace_max);
   const GridSpec spec = sim::metricGrid(scene);
   const server::ExtractionOptions defaults;
@@ -186,6 +193,20 @@ int main(int argc, char** argv) {
     eo.surface = server::SurfaceSource::kDensity;
     eo.density_threshold = thr;
     rows.push_back(eo);
+    // NGP_SWEEP_FLOATERS=MARGIN1,MARGIN2,...: the same threshold with floater carving (depth maps
+    // at NGP_SWEEP_FLOATER_T, default 0.5, NGP_SWEEP_CARVE_VIEWS cameras).
+    if (const char* e = std::getenv("NGP_SWEEP_FLOATERS")) {
+      for (double m : numbers(e)) {
+        server::ExtractionOptions f = eo;
+        f.carve_floaters = true;
+        f.floater_margin_m = m;
+        if (const char* t = std::getenv("NGP_SWEEP_FLOATER_T"))
+          f.surface_transmittance = std::atof(t);
+        if (const char* v = std::getenv("NGP_SWEEP_CARVE_VIEWS")) f.carve_views = std::atoi(v);
+        if (const char* d = std::getenv("NGP_SWEEP_DEPTH_SCALE")) f.depth_map_scale = std::atof(d);
+        rows.push_back(f);
+      }
+    }
   }
   for (size_t n = 0, count = rows.size(); both && n < count; ++n) {
     rows.push_back(rows[n]);
@@ -196,7 +217,13 @@ int main(int argc, char** argv) {
     char name[96];
     std::snprintf(name, sizeof(name), depth ? "depth_T%.2f" : "density_%.0f",
                   depth ? eo.surface_transmittance : eo.density_threshold);
-    const std::string label = std::string(name) + (eo.unobserved_free ? "_free" : "");
+    std::string label = std::string(name) + (eo.unobserved_free ? "_free" : "");
+    if (eo.carve_floaters) {
+      char extra[96];
+      std::snprintf(extra, sizeof(extra), "_floaters_m%.0fmm_T%.2f_K%d", 1e3 * eo.floater_margin_m,
+                    eo.surface_transmittance, eo.carve_views);
+      label += extra;
+    }
     server::ExtractionResult r;
     const double s = bench::seconds(
         [&] { r = server::extractFromDensity(density, camera, poses, spec, ws, eo); });
@@ -226,6 +253,11 @@ int main(int argc, char** argv) {
           }
         }
     const double all = 0.01 * double(spec.size());
+    if (const char* w = std::getenv("NGP_SWEEP_WRITE")) {
+      std::filesystem::create_directories(w);
+      writeDenseGrid(std::filesystem::path(w) / (label + ".esdf"), r.esdf);
+      writeDenseGrid(std::filesystem::path(w) / (label + "_field.esdf"), r.occupancy);
+    }
     if (plots) {
       std::filesystem::create_directories(plots);
       for (double z : {0.01, 0.07})
@@ -247,6 +279,29 @@ int main(int argc, char** argv) {
       std::printf("\n  predicted-free solid points by depth inside (2 mm bins):");
       for (int64_t n : free_by_depth) std::printf(" %ld", long(n));
       std::printf("\n");
+    }
+    if (const char* e = std::getenv("NGP_SWEEP_CONTROL")) {
+      sim::ControlEvalOptions co;
+      co.pairs = std::atoi(e);
+      const robot::RobotModel model = robot::RobotModel::panda();
+      const robot::EsdfMap map(r.esdf);
+      const sim::ControlEvalResult c = sim::evaluateControl(gt, model, map, &map, co);
+      int guided = 0, at_start = 0;
+      for (const sim::RunResult& run : c.runs) {
+        guided += run.guided;
+        at_start += run.guide_failure.rfind("waypoint 1 ", 0) == 0;
+      }
+      std::printf(
+          "  control: success %.1f %%, max penetration %.3f cm, goal error %.2f cm, guided %d of "
+          "%zu, guide failing at the first waypoint %d\n",
+          c.success_rate_pct, c.max_penetration_cm, c.goal_error_cm, guided, c.runs.size(),
+          at_start);
+      if (const char* v = std::getenv("NGP_SWEEP_CONTROL_RUNS"); v && *v == '1')
+        for (const sim::RunResult& run : c.runs)
+          if (!run.success)
+            std::printf("    failed: goal error %.2f cm, penetration %.3f cm, guide: %s\n",
+                        100 * run.goal_error_m, 100 * run.max_penetration_m,
+                        run.guided ? "found" : run.guide_failure.c_str());
     }
     std::fflush(stdout);
   }

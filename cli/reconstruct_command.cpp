@@ -70,6 +70,15 @@ Runner addReconstructCommand(CLI::App& app) {
                   "hidden space below it is free")
       ->check(CLI::Range(1e-3, 1e7))
       ->capture_default_str();
+  cmd->add_option("--carve-floaters", a->o.extraction.carve_floaters,
+                  "density surface: free the dense voxels that --carve-views cameras see more "
+                  "than --floater-margin past (depth maps at --surface-transmittance)")
+      ->capture_default_str();
+  cmd->add_option("--floater-margin", a->o.extraction.floater_margin_m,
+                  "density surface: floater carving stops this far in front of the depth "
+                  "surfaces (m)")
+      ->check(CLI::Range(0.0, 0.05))
+      ->capture_default_str();
   cmd->add_option("--unobserved", a->unobserved, "space no camera saw: occupied | free")
       ->check(CLI::IsMember({"occupied", "free"}))
       ->capture_default_str();

@@ -27,6 +27,18 @@ TEST_P(ScanPlanOnScene, ViewsAreReachableClearAndCoverTheWorkspace) {
               o.min_views_per_cell);
   EXPECT_GE(plan.views.size(), 40u);
   EXPECT_GE(plan.coverage, 0.95);
+  // The upper corners (the arm's own side of the table included) are seen by enough views.
+  for (int c = 0; c < 4; ++c) {
+    const Eigen::Vector3d p((c & 1) ? ws.max().x() - 0.015 : ws.min().x() + 0.015,
+                            (c & 2) ? ws.max().y() - 0.015 : ws.min().y() + 0.015,
+                            ws.min().z() + 0.85 * ws.sizes().z());
+    const Eigen::AlignedBox3d cell(p - Eigen::Vector3d::Constant(0.005),
+                                   p + Eigen::Vector3d::Constant(0.005));
+    robot::ScanPlanOptions one_cell = o;
+    one_cell.cell_m = 0.01;
+    EXPECT_EQ(robot::scanCoverage(plan.views, cell, one_cell), 1.0)
+        << GetParam() << ": corner " << p.transpose();
+  }
   for (const robot::ScanView& v : plan.views) {
     ASSERT_TRUE(model.withinLimits(v.q));
     EXPECT_GE(robot::priorClearance(model, ws, scene.table.top_z, v.q), o.buffer_m - 1e-9);
@@ -34,8 +46,11 @@ TEST_P(ScanPlanOnScene, ViewsAreReachableClearAndCoverTheWorkspace) {
     EXPECT_LT((T_cam.translation() - v.T_base_camera.translation()).norm(), 1e-3);
     EXPECT_LT(Eigen::AngleAxisd(T_cam.linear().transpose() * v.T_base_camera.linear()).angle(),
               2e-3);
-    // Looking at the workspace: its centre is in front of the camera.
-    EXPECT_GT((v.T_base_camera.inverse() * ws.center()).z(), 0.1);
+    // Looking at the workspace: the optical axis passes through it.
+    bool through = false;
+    for (double t = 0.1; t < 1.5 && !through; t += 0.01)
+      through = ws.contains(v.T_base_camera * Eigen::Vector3d(0, 0, t));
+    EXPECT_TRUE(through) << v.T_base_camera.translation().transpose();
   }
 }
 
@@ -62,6 +77,9 @@ TEST(ScanPlan, BadOptionsNameTheField) {
   o = {};
   o.cell_m = 0;
   EXPECT_NE(o.validate().find("cell_m must be within"), std::string::npos);
+  o = {};
+  o.corner_elevations_deg = {0};
+  EXPECT_NE(o.validate().find("corner_elevations_deg must be within (0, 90]"), std::string::npos);
   const robot::RobotModel model = robot::RobotModel::panda();
   EXPECT_THROW(robot::planScan(model, Eigen::AlignedBox3d(), 0, Eigen::VectorXd::Zero(7)),
                std::invalid_argument);

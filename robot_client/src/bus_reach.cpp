@@ -145,7 +145,11 @@ BusReachResult runBusReach(bus::CanTransport& bus, const RobotModel& model, cons
   result.guided = reach.guided();
   event(bus::monotonicNs(),
         std::string("planned: ") +
-            (reach.guided() ? "guided through lift, travel and descend" : "straight to the goal"));
+            (reach.guided()
+                 ? std::string("guided through lift, travel and descend")
+                 : "straight to the goal" + (reach.guideFailure().empty()
+                                                 ? std::string()
+                                                 : " (no guide: " + reach.guideFailure() + ")")));
   // Starting a reach is the operator's act: faults and emergency stops are cleared here.
   if (anyIn(st, DriveState::kFault) || anyIn(st, DriveState::kEmergencyStop))
     master.sendRequest(DriveRequest::kFaultReset);

@@ -224,7 +224,7 @@ double MppiController::penetrationOf(const std::vector<Eigen::Isometry3d>& poses
   return total;
 }
 
-double MppiController::clearance(const Eigen::VectorXd& q) const {
+double MppiController::clearance(const Eigen::VectorXd& q, double self_offset_m) const {
   std::vector<Eigen::Isometry3d> poses;
   std::vector<Eigen::Vector3d> centres;
   model_.linkPoses(q, &poses);
@@ -234,7 +234,7 @@ double MppiController::clearance(const Eigen::VectorXd& q) const {
     best = std::min(best, map_.distance(centres[s]) - model_.spheres()[s].radius_m);
   for (const auto& [a, b] : model_.selfCollisionPairs())
     best = std::min(best, (centres[a] - centres[b]).norm() - model_.spheres()[a].radius_m -
-                              model_.spheres()[b].radius_m);
+                              model_.spheres()[b].radius_m + self_offset_m);
   return best;
 }
 

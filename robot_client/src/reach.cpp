@@ -1,5 +1,6 @@
 #include "ngpmpc/robot/reach.h"
 
+#include <cstdio>
 #include <limits>
 
 #include "ngpmpc/robot/ik.h"
@@ -23,8 +24,10 @@ std::vector<Eigen::Isometry3d> liftTravelDescend(const Eigen::Isometry3d& start,
 }
 
 namespace {
-constexpr double kStepRad = 0.04;  // joint-space resolution of the path and its checks
-constexpr size_t kLookahead = 20;  // path points ahead of the arm's progress
+constexpr double kStepRad = 0.04;           // joint-space resolution of the path and its checks
+constexpr size_t kLookahead = 20;           // path points ahead of the arm's progress
+constexpr double kEscapeTolerance = 0.002;  // clearance given up while leaving a map obstacle
+constexpr int kMaxSkipped = 4;              // intermediate waypoints passed over in one path
 }  // namespace
 
 JointPathGuide::JointPathGuide(const RobotModel& model, const Eigen::VectorXd& q_start,
@@ -32,12 +35,21 @@ JointPathGuide::JointPathGuide(const RobotModel& model, const Eigen::VectorXd& q
                                const std::function<double(const Eigen::VectorXd&)>& clearance,
                                double buffer_m, uint64_t seed)
     : model_(model) {
-  auto segmentClear = [&](const Eigen::VectorXd& a, const Eigen::VectorXd& b) {
+  // The clearance every path point keeps: the buffer, or, while the arm starts closer than the
+  // buffer to an obstacle on the map (the map is wrong there, or the arm is touching), the best
+  // clearance reached so far less a tolerance, so that the path can only move away from it.
+  auto walk = [&](const Eigen::VectorXd& a, const Eigen::VectorXd& b,
+                  double floor) -> std::optional<double> {
     const int n = std::max(1, int(std::ceil((b - a).cwiseAbs().maxCoeff() / kStepRad)));
-    for (int i = 1; i <= n; ++i)
-      if (clearance(a + (b - a) * (double(i) / n)) < buffer_m) return false;
-    return true;
+    for (int i = 1; i <= n; ++i) {
+      const double c = clearance(a + (b - a) * (double(i) / n));
+      if (c < floor) return std::nullopt;
+      floor = std::min(buffer_m, std::max(floor, c - kEscapeTolerance));
+    }
+    return floor;
   };
+  const double at_start = clearance(q_start);
+  double floor = at_start >= buffer_m ? buffer_m : at_start - kEscapeTolerance;
   // Dense Cartesian waypoints (every few centimetres along each leg, orientation slerped), each
   // solved from the previous node: the route then stays on one branch of the arm's redundancy.
   std::vector<Eigen::Isometry3d> dense;
@@ -58,18 +70,22 @@ JointPathGuide::JointPathGuide(const RobotModel& model, const Eigen::VectorXd& q
     from = to;
   }
   std::vector<Eigen::VectorXd> nodes{q_start};
+  int skipped = 0;
   for (size_t w = 0; w < dense.size(); ++w) {
     // Several IK solutions, the first from the previous node (the nearest branch); keep the one
     // with the shortest joint-space segment, so that the route does not swing through far
     // branches of the arm's redundancy.
     std::optional<Eigen::VectorXd> found;
     double found_len = std::numeric_limits<double>::infinity();
+    double best_clearance = -std::numeric_limits<double>::infinity();
     for (int attempt = 0; attempt < 8; ++attempt) {
       IkOptions ik;
       ik.seed = seed + 7919 * w + attempt;
       ik.restarts = attempt == 0 ? 0 : 4;
       const auto q = solveIk(model, dense[w], nodes.back(), ik, [&](const Eigen::VectorXd& c) {
-        return clearance(c) >= buffer_m && segmentClear(nodes.back(), c);
+        const double at = clearance(c);
+        best_clearance = std::max(best_clearance, at);
+        return at >= floor && walk(nodes.back(), c, floor).has_value();
       });
       if (!q) continue;
       const double len = (*q - nodes.back()).cwiseAbs().maxCoeff();
@@ -79,7 +95,30 @@ JointPathGuide::JointPathGuide(const RobotModel& model, const Eigen::VectorXd& q
       }
       if (attempt == 0 && len < 0.3) break;  // the nearest branch is a short step
     }
-    if (!found) return;  // no clear route: the guide is invalid, MPPI goes unguided
+    // An intermediate waypoint is only a hint: when the arm cannot reach it clear with that
+    // orientation (close to the base it folds into itself), the next one is tried from the same
+    // node, and the joint-space segment to it is checked all the same.
+    if (!found && w + 1 < dense.size() && skipped < kMaxSkipped) {
+      ++skipped;
+      continue;
+    }
+    if (!found) {  // no clear route: the guide is invalid, MPPI goes unguided
+      const Eigen::Vector3d p = dense[w].translation();
+      char text[200];
+      std::snprintf(text, sizeof text, "waypoint %zu of %zu (tool at %.3f %.3f %.3f m): %s", w + 1,
+                    dense.size(), p.x(), p.y(), p.z(),
+                    best_clearance == -std::numeric_limits<double>::infinity()
+                        ? "no IK solution"
+                        : (best_clearance < buffer_m ? "clearance below the buffer"
+                                                     : "segment to it not clear"));
+      failure_ = text;
+      failed_at_ends_ = w == 0 || w + 1 == dense.size();
+      unreachable_ = best_clearance == -std::numeric_limits<double>::infinity();
+      if (best_clearance > -std::numeric_limits<double>::infinity())
+        failure_ += ", best clearance " + std::to_string(best_clearance * 100).substr(0, 6) + " cm";
+      return;
+    }
+    floor = *walk(nodes.back(), *found, floor);
     nodes.push_back(*found);
   }
   for (size_t i = 0; i + 1 < nodes.size(); ++i) {

@@ -23,6 +23,11 @@ std::string ScanPlanOptions::validate() const {
   if (!(edge_elevation_deg > 0) || edge_elevation_deg > 90)
     return "edge_elevation_deg must be within (0, 90]";
   if (!(edge_distance_m > 0) || edge_distance_m > 2) return "edge_distance_m must be in (0, 2]";
+  for (double e : corner_elevations_deg)
+    if (!(e > 0 && e <= 90))
+      return "corner_elevations_deg must be within (0, 90], got " + std::to_string(e);
+  if (!(corner_distance_m > 0) || corner_distance_m > 2)
+    return "corner_distance_m must be in (0, 2]";
   if (elevations_deg.empty() || distances_m.empty() || rolls_deg.empty())
     return "elevations_deg, distances_m and rolls_deg must not be empty";
   for (double e : elevations_deg)
@@ -146,6 +151,21 @@ ScanPlan planScan(const RobotModel& model, const Eigen::AlignedBox3d& ws, double
       tryView(look + o.edge_distance_m * Eigen::Vector3d(std::cos(el) * std::cos(az),
                                                          std::cos(el) * std::sin(az), std::sin(el)),
               look);
+    }
+  }
+  // Views of the upper corners, each from above the workspace's inside on the diagonal.
+  for (int c = 0; c < 4; ++c) {
+    const double inset = 0.02;
+    const Eigen::Vector3d corner((c & 1) ? ws.max().x() - inset : ws.min().x() + inset,
+                                 (c & 2) ? ws.max().y() - inset : ws.min().y() + inset,
+                                 ws.min().z() + 0.7 * ws.sizes().z());
+    const Eigen::Vector2d inward = (target.head<2>() - corner.head<2>()).normalized();
+    for (double elevation : o.corner_elevations_deg) {
+      const double el = elevation * M_PI / 180;
+      tryView(
+          corner + o.corner_distance_m * Eigen::Vector3d(std::cos(el) * inward.x(),
+                                                         std::cos(el) * inward.y(), std::sin(el)),
+          corner);
     }
   }
   // A short tour: nearest neighbour in joint space from the start.

@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <fstream>
+#include <random>
 
 #include "ngpmpc/robot/mppi.h"
 #include "ngpmpc/robot/reach.h"
@@ -223,6 +224,88 @@ TEST(JointPathGuide, PathKeepsTheClearanceAndEndsAtTheGoal) {
   const Eigen::VectorXd first = guide.reference(q);
   for (int i = 0; i < 20; ++i) q = guide.reference(q);
   EXPECT_GT((q - first).norm(), 0.1);
+}
+
+// The map has an obstacle where the arm starts (a map error next to the arm, or a touch): the
+// path may start inside the buffer, but never gets closer than the best clearance so far less
+// 2 mm, until it is clear by the buffer.
+TEST(JointPathGuide, StartInsideTheBufferOnlyMovesAway) {
+  const RobotModel panda = RobotModel::panda();
+  const Eigen::AlignedBox3d box(Eigen::Vector3d(0.45, -0.1, 0.0), Eigen::Vector3d(0.55, 0.1, 0.2));
+  const EsdfMap map(boxWorld(box));
+  MppiController c(panda, map, fast());
+  Eigen::VectorXd q_goal(7);
+  q_goal << 0.6, 0.1, 0.0, -2.0, 0.0, 2.1, 0.785;
+  const Eigen::Isometry3d start = panda.tipPose(ready()), goal = panda.tipPose(q_goal);
+  const double real = c.clearance(ready());
+  for (double at_start : {0.004, -0.005}) {
+    // A phantom obstacle at the arm, fading over 0.3 rad of joint-space distance.
+    auto clearance = [&](const Eigen::VectorXd& q) {
+      const double fade = std::max(0.0, 1.0 - (q - ready()).norm() / 0.3);
+      return c.clearance(q) - (real - at_start) * fade;
+    };
+    JointPathGuide guide(panda, ready(), liftTravelDescend(start, goal, 0.5), clearance, 0.01);
+    ASSERT_TRUE(guide.valid()) << at_start << ": " << guide.failure();
+    EXPECT_TRUE(guide.failure().empty());
+    double best = at_start;
+    for (const Eigen::VectorXd& q : guide.path()) {
+      const double now = clearance(q);
+      EXPECT_GE(now, std::min(0.01, best) - 0.002 - 1e-9) << at_start;
+      best = std::max(best, now);
+    }
+    EXPECT_GE(best, 0.01);
+    EXPECT_LT((panda.tipPose(guide.path().back()).translation() - goal.translation()).norm(), 1e-3);
+  }
+}
+
+// The self offset moves only the gaps between the arm's own spheres: over random
+// configurations the difference is between 0 (the map limits) and the offset (the body limits),
+// and both cases occur.
+TEST(Mppi, SelfOffsetMovesOnlyTheArmsOwnGaps) {
+  const RobotModel panda = RobotModel::panda();
+  const Eigen::AlignedBox3d box(Eigen::Vector3d(0.45, -0.1, 0.0), Eigen::Vector3d(0.55, 0.1, 0.2));
+  const EsdfMap map(boxWorld(box));
+  MppiController c(panda, map, fast());
+  std::mt19937_64 rng(3);
+  const JointLimits& lim = panda.limits();
+  int by_map = 0, by_body = 0;
+  for (int n = 0; n < 400; ++n) {
+    Eigen::VectorXd q(7);
+    for (int j = 0; j < 7; ++j)
+      q[j] = std::uniform_real_distribution<double>(lim.lower[j], lim.upper[j])(rng);
+    const double d = c.clearance(q, 0.01) - c.clearance(q);
+    ASSERT_GE(d, -1e-12);
+    ASSERT_LE(d, 0.01 + 1e-12);
+    by_map += d < 1e-12;
+    by_body += d > 0.01 - 1e-12;
+  }
+  EXPECT_GT(by_map, 0);
+  EXPECT_GT(by_body, 0);
+}
+
+TEST(JointPathGuide, FailureNamesTheWaypoint) {
+  const RobotModel panda = RobotModel::panda();
+  const Eigen::AlignedBox3d box(Eigen::Vector3d(0.45, -0.1, 0.0), Eigen::Vector3d(0.55, 0.1, 0.2));
+  const EsdfMap map(boxWorld(box));
+  MppiController c(panda, map, fast());
+  auto clearance = [&](const Eigen::VectorXd& q) { return c.clearance(q); };
+  const Eigen::Isometry3d start = panda.tipPose(ready());
+  // A goal inside the box: every IK solution there is blocked.
+  Eigen::Isometry3d inside = start;
+  inside.translation() = Eigen::Vector3d(0.5, 0.0, 0.15);
+  JointPathGuide blocked(panda, ready(), liftTravelDescend(start, inside, 0.5), clearance, 0.01);
+  EXPECT_FALSE(blocked.valid());
+  EXPECT_FALSE(blocked.unreachable());
+  EXPECT_NE(blocked.failure().find("clearance below the buffer"), std::string::npos)
+      << blocked.failure();
+  // A goal out of the arm's reach.
+  Eigen::Isometry3d far = start;
+  far.translation() = Eigen::Vector3d(1.5, 0.0, 0.3);
+  JointPathGuide unreachable(panda, ready(), {far}, clearance, 0.01);
+  EXPECT_FALSE(unreachable.valid());
+  EXPECT_TRUE(unreachable.unreachable());
+  EXPECT_NE(unreachable.failure().find("waypoint"), std::string::npos);
+  EXPECT_NE(unreachable.failure().find("no IK solution"), std::string::npos);
 }
 
 }  // namespace

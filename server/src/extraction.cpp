@@ -279,6 +279,93 @@ DepthMaps renderDepthMaps(const DenseGrid& density, const CameraIntrinsics& came
   return maps;
 }
 
+namespace {
+
+// How far in front of the training cameras' depth-map surfaces a point lies, in voxels (clamped
+// at kFieldClamp): the `carve_views`-th largest over the cameras that see it (negative: behind
+// every surface or out of every view), or with fusion a quantile of the truncated distances.
+class SurfaceDistances {
+ public:
+  SurfaceDistances(const DepthMaps& maps, const std::vector<Eigen::Isometry3f>& T_cam_base,
+                   const std::vector<Eigen::Vector3f>& centres, float voxel,
+                   const ExtractionOptions& o)
+      : maps_(maps),
+        T_cam_base_(T_cam_base),
+        centres_(centres),
+        voxel_(voxel),
+        views_(o.carve_views),
+        fuse_(o.fusion_quantile < 1),
+        quantile_(o.fusion_quantile),
+        trunc_(float(o.fusion_truncation_m) / voxel) {
+    if (o.carve_views < 1 || o.carve_views > kMaxCarveViews)
+      throw std::invalid_argument("carve_views must be in [1, " + std::to_string(kMaxCarveViews) +
+                                  "], got " + std::to_string(o.carve_views));
+    if (!(o.fusion_quantile > 0 && o.fusion_quantile <= 1))
+      throw std::invalid_argument("fusion_quantile must be in (0, 1], got " +
+                                  std::to_string(o.fusion_quantile));
+  }
+
+  /// `start`: the view tried first (the last one that saw past an earlier point), updated;
+  /// `obs`: scratch for fusion.
+  float operator()(const Eigen::Vector3f& p, size_t* start, std::vector<float>* obs) const {
+    const DepthMaps& maps = maps_;
+    const float fx = float(maps.fx), fy = float(maps.fy), cx = float(maps.cx), cy = float(maps.cy);
+    const float umax = float(maps.width - 1), vmax = float(maps.height - 1);
+    const float jump = 4 * voxel_;
+    const size_t n_views = T_cam_base_.size();
+    // The `views_` largest distances ahead of the surface, in decreasing order.
+    float top[kMaxCarveViews];
+    std::fill(top, top + views_, -kFieldClamp);
+    obs->clear();
+    for (size_t m = 0; m < n_views && (fuse_ || top[views_ - 1] < kFieldClamp); ++m) {
+      const size_t view = (*start + m) % n_views;
+      const Eigen::Vector3f q = T_cam_base_[view] * p;
+      if (q.z() <= 1e-3f) continue;
+      const float u = fx * q.x() / q.z() + cx, w = fy * q.y() / q.z() + cy;
+      if (!(u >= 0 && u <= umax && w >= 0 && w <= vmax)) continue;
+      const int a0 = std::min(int(u), maps.width - 1), b0 = std::min(int(w), maps.height - 1);
+      const int a1 = std::min(a0 + 1, maps.width - 1), b1 = std::min(b0 + 1, maps.height - 1);
+      const float* D = maps.range_m[view].data();
+      const float d00 = D[size_t(b0) * maps.width + a0], d01 = D[size_t(b0) * maps.width + a1];
+      const float d10 = D[size_t(b1) * maps.width + a0], d11 = D[size_t(b1) * maps.width + a1];
+      const float lo4 = std::min(std::min(d00, d01), std::min(d10, d11));
+      const float hi4 = std::max(std::max(d00, d01), std::max(d10, d11));
+      float depth = lo4;  // across a depth edge the nearer side: never carve past it
+      if (hi4 - lo4 < jump) {
+        const float fu = u - float(a0), fw = w - float(b0);
+        depth = (1 - fw) * ((1 - fu) * d00 + fu * d01) + fw * ((1 - fu) * d10 + fu * d11);
+      }
+      float ahead = std::min((depth - (p - centres_[view]).norm()) / voxel_, kFieldClamp);
+      if (fuse_) {
+        // Far behind this camera's surface it tells nothing (occluded).
+        if (ahead > -trunc_) obs->push_back(std::min(ahead, trunc_));
+        continue;
+      }
+      if (ahead <= top[views_ - 1]) continue;
+      if (ahead > 0) *start = view;
+      for (int k = 0; k < views_; ++k)
+        if (ahead > top[k]) std::swap(ahead, top[k]);
+    }
+    if (!fuse_) return top[views_ - 1];
+    if (obs->empty()) return -kFieldClamp;
+    const auto at = obs->begin() + long(quantile_ * double(obs->size() - 1));
+    std::nth_element(obs->begin(), at, obs->end());
+    return *at;
+  }
+
+ private:
+  const DepthMaps& maps_;
+  const std::vector<Eigen::Isometry3f>& T_cam_base_;
+  const std::vector<Eigen::Vector3f>& centres_;
+  float voxel_;
+  int views_;
+  bool fuse_;
+  double quantile_;
+  float trunc_;
+};
+
+}  // namespace
+
 ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& camera,
                                     const std::vector<Eigen::Isometry3d>& poses,
                                     const GridSpec& esdf_spec, const Eigen::AlignedBox3d& workspace,
@@ -307,25 +394,11 @@ ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& c
     auto t0 = Clock::now();
     const DepthMaps maps =
         renderDepthMaps(density, camera, poses, o.depth_map_scale, o.surface_transmittance);
-    // For each voxel, how far in front of the surface the camera that sees deepest past it puts
-    // it (voxels, clamped): positive is free, negative is behind every surface or out of every
-    // view.
-    const float fx = float(maps.fx), fy = float(maps.fy), cx = float(maps.cx), cy = float(maps.cy);
-    const float umax = float(maps.width - 1), vmax = float(maps.height - 1);
-    const float voxel = float(o.mesh_voxel_m), jump = 4 * voxel;
-    if (o.carve_views < 1 || o.carve_views > kMaxCarveViews)
-      throw std::invalid_argument("carve_views must be in [1, " + std::to_string(kMaxCarveViews) +
-                                  "], got " + std::to_string(o.carve_views));
-    const int views = o.carve_views;
+    const SurfaceDistances ahead(maps, T_cam_base, centres, float(o.mesh_voxel_m), o);
     const float band = float(o.density_band_m / o.mesh_voxel_m);
     std::atomic<int64_t> unobserved{0};
     tbb::enumerable_thread_specific<size_t> last_view(0);
     tbb::enumerable_thread_specific<std::vector<float>> observations;
-    const bool fuse = o.fusion_quantile < 1;
-    if (!(o.fusion_quantile > 0 && o.fusion_quantile <= 1))
-      throw std::invalid_argument("fusion_quantile must be in (0, 1], got " +
-                                  std::to_string(o.fusion_quantile));
-    const float trunc = float(o.fusion_truncation_m / o.mesh_voxel_m);
     Progress progress("carving", nx, "slices");
     tbb::parallel_for(0, nx, [&](int i) {
       size_t& start = last_view.local();
@@ -333,51 +406,7 @@ ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& c
       int64_t local = 0;
       for (int j = 0; j < ny; ++j)
         for (int k = 0; k < nz; ++k) {
-          const Eigen::Vector3f p = dspec.point(i, j, k).cast<float>();
-          // The `views` largest distances ahead of the surface, in decreasing order.
-          float top[kMaxCarveViews];
-          std::fill(top, top + views, -kFieldClamp);
-          obs.clear();
-          for (size_t m = 0; m < poses.size() && (fuse || top[views - 1] < kFieldClamp); ++m) {
-            const size_t view = (start + m) % poses.size();
-            const Eigen::Vector3f q = T_cam_base[view] * p;
-            if (q.z() <= 1e-3f) continue;
-            const float u = fx * q.x() / q.z() + cx, w = fy * q.y() / q.z() + cy;
-            if (!(u >= 0 && u <= umax && w >= 0 && w <= vmax)) continue;
-            const int a0 = std::min(int(u), maps.width - 1), b0 = std::min(int(w), maps.height - 1);
-            const int a1 = std::min(a0 + 1, maps.width - 1), b1 = std::min(b0 + 1, maps.height - 1);
-            const float* D = maps.range_m[view].data();
-            const float d00 = D[size_t(b0) * maps.width + a0],
-                        d01 = D[size_t(b0) * maps.width + a1];
-            const float d10 = D[size_t(b1) * maps.width + a0],
-                        d11 = D[size_t(b1) * maps.width + a1];
-            const float lo4 = std::min(std::min(d00, d01), std::min(d10, d11));
-            const float hi4 = std::max(std::max(d00, d01), std::max(d10, d11));
-            float depth = lo4;  // across a depth edge the nearer side: never carve past it
-            if (hi4 - lo4 < jump) {
-              const float fu = u - float(a0), fw = w - float(b0);
-              depth = (1 - fw) * ((1 - fu) * d00 + fu * d01) + fw * ((1 - fu) * d10 + fu * d11);
-            }
-            float ahead = std::min((depth - (p - centres[view]).norm()) / voxel, kFieldClamp);
-            if (fuse) {
-              // Far behind this camera's surface it tells nothing (occluded).
-              if (ahead > -trunc) obs.push_back(std::min(ahead, trunc));
-              continue;
-            }
-            if (ahead <= top[views - 1]) continue;
-            if (ahead > 0) start = view;
-            for (int q = 0; q < views; ++q)
-              if (ahead > top[q]) std::swap(ahead, top[q]);
-          }
-          float carved = top[views - 1];
-          if (fuse) {
-            carved = -kFieldClamp;
-            if (!obs.empty()) {
-              const auto at = obs.begin() + long(o.fusion_quantile * double(obs.size() - 1));
-              std::nth_element(obs.begin(), at, obs.end());
-              carved = *at;
-            }
-          }
+          float carved = ahead(dspec.point(i, j, k).cast<float>(), &start, &obs);
           const float sigma = density.values()[size_t(dspec.index(i, j, k))];
           // Near the carved surface, the density decides (when asked).
           if (band > 0) carved = std::max(carved - band, std::min(carved, logField(sigma)));
@@ -397,6 +426,42 @@ ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& c
     for (size_t n = 0; n < density.values().size(); ++n)
       field_grid.values()[n] = logField(density.values()[n]);
     auto t0 = Clock::now();
+    if (o.carve_floaters && !(o.floater_margin_m >= 0 && o.floater_margin_m <= 0.05))
+      throw std::invalid_argument("floater_margin_m must be in [0, 0.05] m, got " +
+                                  std::to_string(o.floater_margin_m));
+    if (o.carve_floaters && !poses.empty()) {
+      // Dense voxels that `carve_views` cameras see well past (by their depth maps) are haze or
+      // floaters that the rays went through: free. Near the depth surfaces the density decides.
+      const DepthMaps maps =
+          renderDepthMaps(density, camera, poses, o.depth_map_scale, o.surface_transmittance);
+      const SurfaceDistances ahead(maps, T_cam_base, centres, float(o.mesh_voxel_m), o);
+      const float margin = float(o.floater_margin_m / o.mesh_voxel_m);
+      std::atomic<int64_t> carved{0};
+      tbb::enumerable_thread_specific<size_t> last_view(0);
+      tbb::enumerable_thread_specific<std::vector<float>> observations;
+      Progress progress("floaters", nx, "slices");
+      tbb::parallel_for(0, nx, [&](int i) {
+        size_t& start = last_view.local();
+        std::vector<float>& obs = observations.local();
+        int64_t local = 0;
+        for (int j = 0; j < ny; ++j)
+          for (int k = 0; k < nz; ++k) {
+            float& f = field_grid.at(i, j, k);
+            if (f >= 0) continue;
+            const float a = ahead(dspec.point(i, j, k).cast<float>(), &start, &obs) - margin;
+            if (a > 0) {
+              f = std::min(a, kFieldClamp);
+              ++local;
+            }
+          }
+        carved += local;
+        progress.advance();
+      });
+      progress.finish();
+      r.floater_voxels = carved.load();
+      r.seconds_floaters = since(t0);
+      t0 = Clock::now();
+    }
     first = marchingCubes(field_grid);
     r.seconds_mesh = since(t0);
     // Visibility: a density-free voxel is observed when the segment from some camera to it is

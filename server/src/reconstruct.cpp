@@ -146,6 +146,7 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
   timings["density_s"] = geo.seconds_density;
   timings["mesh_s"] = geo.seconds_mesh;
   timings["visibility_s"] = geo.seconds_visibility;
+  timings["floaters_s"] = geo.seconds_floaters;
   timings["esdf_s"] = geo.seconds_esdf;
 
   t0 = Clock::now();
@@ -169,6 +170,8 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
       {"fusion_quantile", o.extraction.fusion_quantile},
       {"fusion_truncation_m", o.extraction.fusion_truncation_m},
       {"density_threshold", o.extraction.density_threshold},
+      {"carve_floaters", o.extraction.carve_floaters},
+      {"floater_margin_m", o.extraction.floater_margin_m},
       {"unobserved", o.extraction.unobserved_free ? "free" : "occupied"},
       {"margin_m", o.extraction.margin_m}};
   report["workspace"] = {
@@ -196,6 +199,8 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
                     {"open_boundary_edge_share_in_workspace", geo.open_edge_share}};
   report["unobserved_share"] =
       geo.density_voxels ? double(geo.unobserved_voxels) / double(geo.density_voxels) : 0.0;
+  report["floater_share"] =
+      geo.density_voxels ? double(geo.floater_voxels) / double(geo.density_voxels) : 0.0;
   std::ofstream(out_dir / "report.json") << report.dump(2) << "\n";
   return report;
 }

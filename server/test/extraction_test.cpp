@@ -138,8 +138,12 @@ TEST(DepthSurface, HazeIsFreeAndHollowInsidesStaySolid) {
 
   o.surface = SurfaceSource::kDensity;
   o.density_threshold = 3;
+  o.carve_floaters = false;  // the threshold alone
   const ExtractionResult thr = extractGeometry(field, kCamera, poses, spec, ws, o);
   EXPECT_LT(thr.esdf.sample(Eigen::Vector3d(0.5, -0.08, 0.05)), 0.f);  // haze is an obstacle
+  o.carve_floaters = true;  // which floater carving frees
+  const ExtractionResult carved = extractGeometry(field, kCamera, poses, spec, ws, o);
+  EXPECT_GT(carved.esdf.sample(Eigen::Vector3d(0.5, -0.08, 0.05)), 0.f);
 
   // A depth map stops where the transmittance falls to the level asked.
   const GridSpec dspec = densityGridSpec(spec, ws, o);
@@ -150,6 +154,36 @@ TEST(DepthSurface, HazeIsFreeAndHollowInsidesStaySolid) {
   EXPECT_NEAR(maps.range_m[0][size_t(b) * maps.width + a], expected, 0.003);
   EXPECT_THROW(renderDepthMaps(sigma, kCamera, poses, 0.0, 0.5), std::invalid_argument);
   EXPECT_THROW(renderDepthMaps(sigma, kCamera, poses, 0.5, 1.0), std::invalid_argument);
+}
+
+// A thin slab above the threshold density that every ray sees through (a floater), beside a
+// solid sphere: floater carving frees the slab and leaves the sphere as the threshold made it.
+TEST(FloaterCarving, SlabSeenThroughIsFreedAndTheSphereStays) {
+  const Eigen::Vector3f c(0.5f, 0.f, 0.05f);
+  const Eigen::AlignedBox3f slab(Eigen::Vector3f(0.47f, -0.095f, 0.07f),
+                                 Eigen::Vector3f(0.53f, -0.06f, 0.08f));
+  AnalyticField field(AnalyticField::Density{}, [&](const Eigen::Vector3f& p) -> float {
+    if (p.z() < 0 || (p - c).norm() < 0.05f) return 1e5f;
+    return slab.contains(p) ? 35.f : 1e-2f;  // 1 cm at 35/m: transmittance 0.6 to 0.7
+  });
+  const Eigen::AlignedBox3d ws(Eigen::Vector3d(0.4, -0.1, 0.0), Eigen::Vector3d(0.6, 0.1, 0.12));
+  const GridSpec spec = GridSpec::covering(ws.min(), ws.max(), 0.004);
+  const std::vector<Eigen::Isometry3d> poses = ring(c.cast<double>(), 0.35, 0.3, 12);
+  const Eigen::Vector3d in_slab(0.5, -0.08, 0.075), on_top(0.5, 0.0, 0.115);
+  ExtractionOptions o;
+  o.carve_floaters = false;
+  const ExtractionResult plain = extractGeometry(field, kCamera, poses, spec, ws, o);
+  EXPECT_LT(plain.esdf.sample(in_slab), 0.f);  // the threshold alone keeps the floater
+  EXPECT_EQ(plain.floater_voxels, 0);
+  o.carve_floaters = true;
+  const ExtractionResult carved = extractGeometry(field, kCamera, poses, spec, ws, o);
+  EXPECT_GT(carved.floater_voxels, 0);
+  EXPECT_GT(carved.esdf.sample(in_slab), 0.f);
+  EXPECT_LT(carved.esdf.sample(c.cast<double>()), -0.04f);
+  EXPECT_NEAR(carved.esdf.sample(on_top), plain.esdf.sample(on_top), 0.001);
+  EXPECT_NEAR(carved.esdf.sample(on_top), 0.015, 0.002);
+  o.floater_margin_m = -0.001;
+  EXPECT_THROW(extractGeometry(field, kCamera, poses, spec, ws, o), std::invalid_argument);
 }
 
 // A wall stands between every camera and the box behind it.

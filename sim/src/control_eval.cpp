@@ -78,6 +78,7 @@ RunResult runReach(const GroundTruth& truth, const robot::RobotModel& model,
   reach.plan(start.q, goal.T_base_tcp, truth.scene().workspace_max.z() + 0.12, o.guidance, o.seed);
   SimulatedArm arm(model, start.q);
   r.guided = reach.guided();
+  r.guide_failure = reach.guideFailure();
   robot::JointCommand cmd{Eigen::VectorXd(model.dof()), Eigen::VectorXd(model.dof())};
   std::vector<Eigen::Isometry3d> poses;
   for (int step = 0; step < o.steps; ++step) {
@@ -151,7 +152,8 @@ nlohmann::json ControlEvalResult::toJson() const {
                          {"success", r.success},
                          {"reference_success", bool(reference_success[i])},
                          {"hold_steps", r.hold_steps},
-                         {"guided", r.guided}});
+                         {"guided", r.guided},
+                         {"guide_failure", r.guide_failure}});
   }
   return {{"max_penetration_cm", max_penetration_cm},
           {"goal_error_cm", goal_error_cm},

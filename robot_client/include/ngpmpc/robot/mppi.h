@@ -76,7 +76,11 @@ class MppiController {
 
   /// Smallest clearance at `q` (metres): of any sphere from obstacles by the map, and between
   /// the spheres of links that can collide with each other.
-  double clearance(const Eigen::VectorXd& q) const;
+  double clearance(const Eigen::VectorXd& q) const { return clearance(q, 0.0); }
+  /// The same with the gaps between the arm's own spheres counted `self_offset_m` larger: a
+  /// planner that keeps a buffer from the map (against its errors) need not keep it from the
+  /// arm's own body, which is known exactly (the controller only keeps those gaps open).
+  double clearance(const Eigen::VectorXd& q, double self_offset_m) const;
   /// Total depth (metres) of the spheres inside obstacles at `q`, by the map. No allocation.
   double penetration(const Eigen::VectorXd& q);
   double lastBestCost() const { return last_best_cost_; }

@@ -8,6 +8,7 @@
 #include <Eigen/Geometry>
 #include <functional>
 #include <optional>
+#include <string>
 #include <vector>
 
 #include "ngpmpc/robot/robot_model.h"
@@ -24,6 +25,8 @@ std::vector<Eigen::Isometry3d> liftTravelDescend(const Eigen::Isometry3d& T_star
 /// each waypoint's IK solutions are tried until the straight joint-space segment to it keeps the
 /// clearance), and a moving reference along it for MPPI: the controller is drawn towards a
 /// point a little ahead of the arm's progress, and MPPI keeps every sphere clear while it goes.
+/// An arm that starts inside the buffer on the map (the map has an obstacle where the arm is)
+/// gets a path that only moves away from it until the buffer is clear.
 class JointPathGuide {
  public:
   /// `clearance(q)`: the smallest sphere clearance at q by the controller's own map.
@@ -33,6 +36,13 @@ class JointPathGuide {
                  const std::function<double(const Eigen::VectorXd&)>& clearance, double buffer_m,
                  uint64_t seed = 1);
   bool valid() const { return !path_.empty(); }
+  /// Why no path was found (empty when valid): the waypoint and the best clearance seen there.
+  const std::string& failure() const { return failure_; }
+  /// The failure was a waypoint without an IK solution (a lower travel height may do).
+  bool unreachable() const { return unreachable_; }
+  /// The failure was at the first or the last waypoint (the start's or the goal's own
+  /// surroundings, which no other travel height changes).
+  bool failedAtEnds() const { return failed_at_ends_; }
   /// The configuration to be drawn towards now, and its tool pose.
   const Eigen::VectorXd& reference(const Eigen::VectorXd& q);
   const Eigen::Isometry3d& referencePose() const { return reference_pose_; }
@@ -42,6 +52,9 @@ class JointPathGuide {
   const RobotModel& model_;
   std::vector<Eigen::VectorXd> path_;
   Eigen::VectorXd fallback_;
+  std::string failure_;
+  bool unreachable_ = false;
+  bool failed_at_ends_ = false;
   size_t progress_ = 0;
   Eigen::Isometry3d reference_pose_ = Eigen::Isometry3d::Identity();
 };

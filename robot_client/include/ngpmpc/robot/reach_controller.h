@@ -5,6 +5,7 @@
 // the robot over the joint bus (ngpmpc-robot), so both follow the same law.
 
 #include <optional>
+#include <string>
 
 #include "ngpmpc/robot/mppi.h"
 #include "ngpmpc/robot/reach.h"
@@ -26,12 +27,15 @@ class ReachController {
   void restart() { controller_.reset(); }
 
   bool guided() const { return guide_.has_value(); }
+  /// Why the last plan went unguided (empty when guided or when guidance was not asked for).
+  const std::string& guideFailure() const { return guide_failure_; }
 
  private:
   const RobotModel& model_;
   MppiController controller_;
   std::optional<JointPathGuide> guide_;
   Eigen::Isometry3d goal_ = Eigen::Isometry3d::Identity();
+  std::string guide_failure_;
 };
 
 /// Tool pose pointing straight down (tool z along the base's -z), turned by `yaw_rad` about the

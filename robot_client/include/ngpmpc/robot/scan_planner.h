@@ -1,7 +1,8 @@
 #pragma once
 // Scan viewpoints for the wrist camera: candidate camera poses on a cap above the workspace
 // (rings of elevation and azimuth at two distances, each looking at the workspace's lower
-// centre, plus one ring looking at the border from above), kept when inverse kinematics reaches
+// centre, one ring looking at the border from above, and views of the upper corners from the
+// inside), kept when inverse kinematics reaches
 // them with every robot sphere clear of a conservative prior (everything below the table top, and
 // the whole workspace box, counted as occupied: the scene is not known yet), ordered into a short
 // tour in joint space. Coverage is the share of workspace cells that at least `min_views_per_cell`
@@ -30,6 +31,11 @@ struct ScanPlanOptions {
   double edge_share = 0.7;
   double edge_elevation_deg = 60;
   double edge_distance_m = 0.40;
+  /// Views of the workspace's four upper corners from its inside (looking outwards and down at
+  /// each corner, one per elevation): the arm's own side of the table and the far corners are
+  /// out of every view of the rings above, and space no camera saw counts as occupied.
+  std::vector<double> corner_elevations_deg = {30, 45};
+  double corner_distance_m = 0.40;
   double min_depth_m = 0.1, max_depth_m = 1.5;
   double buffer_m = 0.02;  ///< robot spheres from the prior
   double cell_m = 0.02;    ///< coverage grid

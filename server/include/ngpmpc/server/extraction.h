@@ -53,8 +53,14 @@ struct ExtractionOptions {
   double density_band_m = 0.0;
   double density_threshold = 30.0;  ///< kDensity: surface density (1/m); kDepth: hidden space below
                                     ///< it is free when `unobserved_free` (by ngp_threshold_sweep)
-  bool unobserved_free = false;     ///< space no camera saw is occupied unless this is set
-  double margin_m = 0.02;           ///< density grid beyond the ESDF grid and workspace
+  /// kDensity: dense voxels that `carve_views` cameras see more than `floater_margin_m` past
+  /// (depth maps at `surface_transmittance`) are free: haze and floaters the rays went through.
+  /// On by ngp_threshold_sweep with Table II (docs/RESULTS.md): the floaters it frees in the
+  /// arm's way are most of what kept the controller from its goals.
+  bool carve_floaters = true;
+  double floater_margin_m = 0.008;
+  bool unobserved_free = false;  ///< space no camera saw is occupied unless this is set
+  double margin_m = 0.02;        ///< density grid beyond the ESDF grid and workspace
 };
 
 struct ExtractionResult {
@@ -63,8 +69,10 @@ struct ExtractionResult {
   DenseGrid esdf;
   int64_t unobserved_voxels = 0;  ///< voxels below the density threshold that no camera saw
   int64_t density_voxels = 0;
+  int64_t floater_voxels = 0;  ///< dense voxels freed by `carve_floaters`
   double open_edge_share = 0;  ///< of the mesh edges inside the workspace
-  double seconds_density = 0, seconds_mesh = 0, seconds_visibility = 0, seconds_esdf = 0;
+  double seconds_density = 0, seconds_mesh = 0, seconds_visibility = 0, seconds_esdf = 0,
+         seconds_floaters = 0;
 };
 
 /// The depth maps of SurfaceSource::kDepth: for each pose, a pinhole camera of `camera`'s

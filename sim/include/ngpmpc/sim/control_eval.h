@@ -6,6 +6,7 @@
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <random>
+#include <string>
 #include <vector>
 
 #include "ngpmpc/robot/esdf_map.h"
@@ -43,7 +44,8 @@ struct RunResult {
   double goal_error_m = 0;
   bool success = false;
   int hold_steps = 0;
-  bool guided = false;  ///< a collision-free joint-space guide was found
+  bool guided = false;        ///< a collision-free joint-space guide was found
+  std::string guide_failure;  ///< why not, when it was not
   std::vector<Eigen::Vector3d> tcp_path;
 };
 
