@@ -207,6 +207,13 @@ int main(int argc, char** argv) {
         rows.push_back(f);
       }
     }
+    // NGP_SWEEP_SPECKS=V1,V2,...: the same threshold with specks smaller than V (m^3) freed.
+    if (const char* e = std::getenv("NGP_SWEEP_SPECKS"))
+      for (double m : numbers(e)) {
+        server::ExtractionOptions f = eo;
+        f.min_component_m3 = m;
+        rows.push_back(f);
+      }
   }
   for (size_t n = 0, count = rows.size(); both && n < count; ++n) {
     rows.push_back(rows[n]);
@@ -224,6 +231,8 @@ int main(int argc, char** argv) {
                     eo.surface_transmittance, eo.carve_views);
       label += extra;
     }
+    if (eo.min_component_m3 > 0)
+      label += "_specks" + std::to_string(eo.min_component_m3 * 1e6).substr(0, 4) + "cm3";
     server::ExtractionResult r;
     const double s = bench::seconds(
         [&] { r = server::extractFromDensity(density, camera, poses, spec, ws, eo); });

@@ -79,6 +79,11 @@ Runner addReconstructCommand(CLI::App& app) {
                   "surfaces (m)")
       ->check(CLI::Range(0.0, 0.05))
       ->capture_default_str();
+  cmd->add_option("--min-component", a->o.extraction.min_component_m3,
+                  "density surface: solid parts smaller than this (m^3) that touch nothing are "
+                  "freed (0: off)")
+      ->check(CLI::Range(0.0, 1e-3))
+      ->capture_default_str();
   cmd->add_option("--unobserved", a->unobserved, "space no camera saw: occupied | free")
       ->check(CLI::IsMember({"occupied", "free"}))
       ->capture_default_str();

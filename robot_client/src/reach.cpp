@@ -103,19 +103,21 @@ JointPathGuide::JointPathGuide(const RobotModel& model, const Eigen::VectorXd& q
       continue;
     }
     if (!found) {  // no clear route: the guide is invalid, MPPI goes unguided
-      const Eigen::Vector3d p = dense[w].translation();
-      char text[200];
-      std::snprintf(text, sizeof text, "waypoint %zu of %zu (tool at %.3f %.3f %.3f m): %s", w + 1,
-                    dense.size(), p.x(), p.y(), p.z(),
-                    best_clearance == -std::numeric_limits<double>::infinity()
-                        ? "no IK solution"
-                        : (best_clearance < buffer_m ? "clearance below the buffer"
-                                                     : "segment to it not clear"));
-      failure_ = text;
-      failed_at_ends_ = w == 0 || w + 1 == dense.size();
       unreachable_ = best_clearance == -std::numeric_limits<double>::infinity();
-      if (best_clearance > -std::numeric_limits<double>::infinity())
-        failure_ += ", best clearance " + std::to_string(best_clearance * 100).substr(0, 6) + " cm";
+      failed_at_ends_ = w == 0 || w + 1 == dense.size();
+      const Eigen::Vector3d p = dense[w].translation();
+      char text[240];
+      const int n = std::snprintf(text, sizeof text,
+                                  "waypoint %zu of %zu (tool at %.3f %.3f %.3f m): ", w + 1,
+                                  dense.size(), p.x(), p.y(), p.z());
+      if (unreachable_)
+        std::snprintf(text + n, sizeof text - size_t(n), "no IK solution");
+      else
+        std::snprintf(
+            text + n, sizeof text - size_t(n), "%s, best clearance %.2f cm",
+            best_clearance < floor ? "clearance below the buffer" : "segment to it not clear",
+            100 * best_clearance);
+      failure_ = text;
       return;
     }
     floor = *walk(nodes.back(), *found, floor);

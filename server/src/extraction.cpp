@@ -366,6 +366,49 @@ class SurfaceDistances {
 
 }  // namespace
 
+namespace {
+
+// Frees the solid parts of `field` (negative) made of fewer than `min_voxels` face-connected
+// voxels that touch neither the grid's border nor each other: specks of density in the air. What
+// rests on the table is connected to it, and the table runs out of the grid. Returns the number
+// of voxels freed.
+int64_t removeSpecks(DenseGrid& field, int64_t min_voxels) {
+  const Eigen::Vector3i d = field.spec().dims;
+  std::vector<float>& v = field.values();
+  std::vector<uint8_t> seen(v.size(), 0);
+  std::vector<int64_t> stack, component;
+  int64_t freed = 0;
+  const int64_t sy = d.z(), sx = int64_t(d.y()) * d.z();
+  for (int64_t start = 0; start < int64_t(v.size()); ++start) {
+    if (seen[size_t(start)] || v[size_t(start)] >= 0) continue;
+    component.clear();
+    stack.assign(1, start);
+    seen[size_t(start)] = 1;
+    bool border = false;
+    while (!stack.empty()) {
+      const int64_t n = stack.back();
+      stack.pop_back();
+      component.push_back(n);
+      const int i = int(n / sx), j = int((n / sy) % d.y()), k = int(n % sy);
+      if (i == 0 || j == 0 || k == 0 || i == d.x() - 1 || j == d.y() - 1 || k == d.z() - 1) {
+        border = true;
+        continue;
+      }
+      for (const int64_t m : {n - sx, n + sx, n - sy, n + sy, n - 1, n + 1})
+        if (!seen[size_t(m)] && v[size_t(m)] < 0) {
+          seen[size_t(m)] = 1;
+          stack.push_back(m);
+        }
+    }
+    if (border || int64_t(component.size()) >= min_voxels) continue;
+    for (const int64_t n : component) v[size_t(n)] = -v[size_t(n)];  // free, as far as it was solid
+    freed += int64_t(component.size());
+  }
+  return freed;
+}
+
+}  // namespace
+
 ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& camera,
                                     const std::vector<Eigen::Isometry3d>& poses,
                                     const GridSpec& esdf_spec, const Eigen::AlignedBox3d& workspace,
@@ -460,6 +503,16 @@ ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& c
       progress.finish();
       r.floater_voxels = carved.load();
       r.seconds_floaters = since(t0);
+      t0 = Clock::now();
+    }
+    if (!(o.min_component_m3 >= 0 && o.min_component_m3 <= 1e-3))
+      throw std::invalid_argument("min_component_m3 must be in [0, 1e-3] m^3, got " +
+                                  std::to_string(o.min_component_m3));
+    if (o.min_component_m3 > 0) {
+      t0 = Clock::now();
+      r.speck_voxels =
+          removeSpecks(field_grid, int64_t(o.min_component_m3 / std::pow(o.mesh_voxel_m, 3)));
+      r.seconds_floaters += since(t0);
       t0 = Clock::now();
     }
     first = marchingCubes(field_grid);

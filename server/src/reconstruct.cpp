@@ -172,6 +172,7 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
       {"density_threshold", o.extraction.density_threshold},
       {"carve_floaters", o.extraction.carve_floaters},
       {"floater_margin_m", o.extraction.floater_margin_m},
+      {"min_component_m3", o.extraction.min_component_m3},
       {"unobserved", o.extraction.unobserved_free ? "free" : "occupied"},
       {"margin_m", o.extraction.margin_m}};
   report["workspace"] = {
@@ -199,6 +200,8 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
                     {"open_boundary_edge_share_in_workspace", geo.open_edge_share}};
   report["unobserved_share"] =
       geo.density_voxels ? double(geo.unobserved_voxels) / double(geo.density_voxels) : 0.0;
+  report["speck_share"] =
+      geo.density_voxels ? double(geo.speck_voxels) / double(geo.density_voxels) : 0.0;
   report["floater_share"] =
       geo.density_voxels ? double(geo.floater_voxels) / double(geo.density_voxels) : 0.0;
   std::ofstream(out_dir / "report.json") << report.dump(2) << "\n";

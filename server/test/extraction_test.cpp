@@ -186,6 +186,38 @@ TEST(FloaterCarving, SlabSeenThroughIsFreedAndTheSphereStays) {
   EXPECT_THROW(extractGeometry(field, kCamera, poses, spec, ws, o), std::invalid_argument);
 }
 
+// A dense speck in the air is freed; the sphere resting on the table, the table, and a larger
+// block in the air stay.
+TEST(SpeckRemoval, SmallDensityInTheAirIsFreed) {
+  const Eigen::Vector3f c(0.5f, 0.f, 0.04f);
+  const Eigen::AlignedBox3f speck(Eigen::Vector3f(0.45f, -0.07f, 0.09f),
+                                  Eigen::Vector3f(0.456f, -0.064f, 0.096f));
+  const Eigen::AlignedBox3f block(Eigen::Vector3f(0.55f, 0.04f, 0.07f),
+                                  Eigen::Vector3f(0.58f, 0.07f, 0.1f));
+  AnalyticField field([&](const Eigen::Vector3f& p) {
+    return p.z() < 0 || (p - c).norm() < 0.041f || speck.contains(p) || block.contains(p);
+  });
+  const Eigen::AlignedBox3d ws(Eigen::Vector3d(0.4, -0.1, 0.0), Eigen::Vector3d(0.6, 0.1, 0.12));
+  const GridSpec spec = GridSpec::covering(ws.min(), ws.max(), 0.004);
+  const std::vector<Eigen::Isometry3d> poses = ring(c.cast<double>(), 0.35, 0.3, 12);
+  const Eigen::Vector3d in_speck(0.453, -0.067, 0.093), in_block(0.565, 0.055, 0.085);
+  ExtractionOptions o;
+  o.carve_floaters = false;
+  o.min_component_m3 = 0;
+  const ExtractionResult kept = extractGeometry(field, kCamera, poses, spec, ws, o);
+  EXPECT_LT(kept.esdf.sample(in_speck), 0.f);
+  EXPECT_EQ(kept.speck_voxels, 0);
+  o.min_component_m3 = 2e-6;  // the speck is 0.2 cm^3, the block 27 cm^3
+  const ExtractionResult cleaned = extractGeometry(field, kCamera, poses, spec, ws, o);
+  EXPECT_GT(cleaned.speck_voxels, 0);
+  EXPECT_GT(cleaned.esdf.sample(in_speck), 0.f);
+  EXPECT_LT(cleaned.esdf.sample(in_block), 0.f);
+  EXPECT_LT(cleaned.esdf.sample(c.cast<double>()), -0.03f);
+  EXPECT_NEAR(cleaned.esdf.sample(Eigen::Vector3d(0.45, 0.05, 0.006)), 0.006, 0.003);  // table
+  o.min_component_m3 = -1;
+  EXPECT_THROW(extractGeometry(field, kCamera, poses, spec, ws, o), std::invalid_argument);
+}
+
 // A wall stands between every camera and the box behind it.
 class HiddenBox : public ::testing::TestWithParam<SurfaceSource> {
  protected:

@@ -59,6 +59,10 @@ struct ExtractionOptions {
   /// arm's way are most of what kept the controller from its goals.
   bool carve_floaters = true;
   double floater_margin_m = 0.008;
+  /// kDensity: solid parts smaller than this (m^3) that touch neither the grid's border nor
+  /// anything else are freed: specks of density in the air (objects rest on the table, which
+  /// runs out of the grid). 0: off. 2 cm^3 by ngp_threshold_sweep with Table II (docs/RESULTS.md).
+  double min_component_m3 = 2e-6;
   bool unobserved_free = false;  ///< space no camera saw is occupied unless this is set
   double margin_m = 0.02;        ///< density grid beyond the ESDF grid and workspace
 };
@@ -70,6 +74,7 @@ struct ExtractionResult {
   int64_t unobserved_voxels = 0;  ///< voxels below the density threshold that no camera saw
   int64_t density_voxels = 0;
   int64_t floater_voxels = 0;  ///< dense voxels freed by `carve_floaters`
+  int64_t speck_voxels = 0;    ///< voxels freed by `min_component_m3`
   double open_edge_share = 0;  ///< of the mesh edges inside the workspace
   double seconds_density = 0, seconds_mesh = 0, seconds_visibility = 0, seconds_esdf = 0,
          seconds_floaters = 0;
