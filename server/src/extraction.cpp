@@ -369,9 +369,9 @@ class SurfaceDistances {
 namespace {
 
 // Frees the solid parts of `field` (negative) made of fewer than `min_voxels` face-connected
-// voxels that touch neither the grid's border nor each other: specks of density in the air. What
-// rests on the table is connected to it, and the table runs out of the grid. Returns the number
-// of voxels freed.
+// voxels that do not reach the grid's bottom face: specks of density in the air. What rests on
+// the table is connected to it, and the table fills the grid's bottom (the grid reaches below
+// the table top). Returns the number of voxels freed.
 int64_t removeSpecks(DenseGrid& field, int64_t min_voxels) {
   const Eigen::Vector3i d = field.spec().dims;
   std::vector<float>& v = field.values();
@@ -384,23 +384,23 @@ int64_t removeSpecks(DenseGrid& field, int64_t min_voxels) {
     component.clear();
     stack.assign(1, start);
     seen[size_t(start)] = 1;
-    bool border = false;
+    bool grounded = false;
     while (!stack.empty()) {
       const int64_t n = stack.back();
       stack.pop_back();
       component.push_back(n);
       const int i = int(n / sx), j = int((n / sy) % d.y()), k = int(n % sy);
-      if (i == 0 || j == 0 || k == 0 || i == d.x() - 1 || j == d.y() - 1 || k == d.z() - 1) {
-        border = true;
-        continue;
-      }
-      for (const int64_t m : {n - sx, n + sx, n - sy, n + sy, n - 1, n + 1})
-        if (!seen[size_t(m)] && v[size_t(m)] < 0) {
+      grounded |= k == 0;
+      const int64_t next[6] = {i > 0 ? n - sx : -1, i + 1 < d.x() ? n + sx : -1,
+                               j > 0 ? n - sy : -1, j + 1 < d.y() ? n + sy : -1,
+                               k > 0 ? n - 1 : -1,  k + 1 < d.z() ? n + 1 : -1};
+      for (const int64_t m : next)
+        if (m >= 0 && !seen[size_t(m)] && v[size_t(m)] < 0) {
           seen[size_t(m)] = 1;
           stack.push_back(m);
         }
     }
-    if (border || int64_t(component.size()) >= min_voxels) continue;
+    if (grounded || int64_t(component.size()) >= min_voxels) continue;
     for (const int64_t n : component) v[size_t(n)] = -v[size_t(n)];  // free, as far as it was solid
     freed += int64_t(component.size());
   }
