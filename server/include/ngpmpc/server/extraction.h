@@ -61,7 +61,8 @@ struct ExtractionOptions {
   double floater_margin_m = 0.008;
   /// kDensity: solid parts smaller than this (m^3) that do not reach the grid's bottom face are
   /// freed: specks of density in the air (objects rest on the table, and the table fills the
-  /// grid's bottom, which lies below the table top by `margin_m`). 0: off. 2 cm^3 by ngp_threshold_sweep with Table II (docs/RESULTS.md).
+  /// grid's bottom, which lies below the table top by `margin_m`). 0: off. 2 cm^3 by
+  /// ngp_threshold_sweep with Table II (docs/RESULTS.md).
   double min_component_m3 = 2e-6;
   bool unobserved_free = false;  ///< space no camera saw is occupied unless this is set
   double margin_m = 0.02;        ///< density grid beyond the ESDF grid and workspace
