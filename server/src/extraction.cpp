@@ -368,6 +368,32 @@ class SurfaceDistances {
 
 namespace {
 
+// Calls `visit(i, j, k, distance)` for every voxel of `spec`, slices of i in parallel, where
+// `distance()` is the voxel's distance ahead of the cameras' surfaces (computed only when
+// called, with each thread's own view cache); returns how many calls returned true.
+template <class Visit>
+int64_t visitVoxels(const GridSpec& spec, const SurfaceDistances& ahead, const char* name,
+                    Visit visit) {
+  std::atomic<int64_t> count{0};
+  tbb::enumerable_thread_specific<size_t> last_view(0);
+  tbb::enumerable_thread_specific<std::vector<float>> observations;
+  Progress progress(name, spec.dims.x(), "slices");
+  tbb::parallel_for(0, spec.dims.x(), [&](int i) {
+    size_t& start = last_view.local();
+    std::vector<float>& obs = observations.local();
+    int64_t local = 0;
+    for (int j = 0; j < spec.dims.y(); ++j)
+      for (int k = 0; k < spec.dims.z(); ++k) {
+        auto distance = [&] { return ahead(spec.point(i, j, k).cast<float>(), &start, &obs); };
+        local += visit(i, j, k, distance);
+      }
+    count += local;
+    progress.advance();
+  });
+  progress.finish();
+  return count.load();
+}
+
 // Frees the solid parts of `field` (negative) made of fewer than `min_voxels` face-connected
 // voxels that do not reach the grid's bottom face: specks of density in the air. What rests on
 // the table is connected to it, and the table fills the grid's bottom (the grid reaches below
@@ -439,31 +465,17 @@ ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& c
         renderDepthMaps(density, camera, poses, o.depth_map_scale, o.surface_transmittance);
     const SurfaceDistances ahead(maps, T_cam_base, centres, float(o.mesh_voxel_m), o);
     const float band = float(o.density_band_m / o.mesh_voxel_m);
-    std::atomic<int64_t> unobserved{0};
-    tbb::enumerable_thread_specific<size_t> last_view(0);
-    tbb::enumerable_thread_specific<std::vector<float>> observations;
-    Progress progress("carving", nx, "slices");
-    tbb::parallel_for(0, nx, [&](int i) {
-      size_t& start = last_view.local();
-      std::vector<float>& obs = observations.local();
-      int64_t local = 0;
-      for (int j = 0; j < ny; ++j)
-        for (int k = 0; k < nz; ++k) {
-          float carved = ahead(dspec.point(i, j, k).cast<float>(), &start, &obs);
+    r.unobserved_voxels =
+        visitVoxels(dspec, ahead, "carving", [&](int i, int j, int k, auto distance) {
+          float carved = distance();
           const float sigma = density.values()[size_t(dspec.index(i, j, k))];
           // Near the carved surface, the density decides (when asked).
           if (band > 0) carved = std::max(carved - band, std::min(carved, logField(sigma)));
-          if (carved < 0 && sigma < o.density_threshold) {
-            ++local;
-            if (o.unobserved_free) carved = std::max(carved, logField(sigma));
-          }
+          const bool hidden = carved < 0 && sigma < o.density_threshold;
+          if (hidden && o.unobserved_free) carved = std::max(carved, logField(sigma));
           field_grid.at(i, j, k) = carved;
-        }
-      unobserved += local;
-      progress.advance();
-    });
-    progress.finish();
-    r.unobserved_voxels = unobserved.load();
+          return hidden;
+        });
     r.seconds_visibility = since(t0);
   } else {
     for (size_t n = 0; n < density.values().size(); ++n)
@@ -479,29 +491,15 @@ ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& c
           renderDepthMaps(density, camera, poses, o.depth_map_scale, o.surface_transmittance);
       const SurfaceDistances ahead(maps, T_cam_base, centres, float(o.mesh_voxel_m), o);
       const float margin = float(o.floater_margin_m / o.mesh_voxel_m);
-      std::atomic<int64_t> carved{0};
-      tbb::enumerable_thread_specific<size_t> last_view(0);
-      tbb::enumerable_thread_specific<std::vector<float>> observations;
-      Progress progress("floaters", nx, "slices");
-      tbb::parallel_for(0, nx, [&](int i) {
-        size_t& start = last_view.local();
-        std::vector<float>& obs = observations.local();
-        int64_t local = 0;
-        for (int j = 0; j < ny; ++j)
-          for (int k = 0; k < nz; ++k) {
+      r.floater_voxels =
+          visitVoxels(dspec, ahead, "floaters", [&](int i, int j, int k, auto distance) {
             float& f = field_grid.at(i, j, k);
-            if (f >= 0) continue;
-            const float a = ahead(dspec.point(i, j, k).cast<float>(), &start, &obs) - margin;
-            if (a > 0) {
-              f = std::min(a, kFieldClamp);
-              ++local;
-            }
-          }
-        carved += local;
-        progress.advance();
-      });
-      progress.finish();
-      r.floater_voxels = carved.load();
+            if (f >= 0) return false;
+            const float a = distance() - margin;
+            if (a <= 0) return false;
+            f = std::min(a, kFieldClamp);
+            return true;
+          });
       r.seconds_floaters = since(t0);
       t0 = Clock::now();
     }
