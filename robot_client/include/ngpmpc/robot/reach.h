@@ -38,7 +38,7 @@ class JointPathGuide {
   bool valid() const { return !path_.empty(); }
   /// Why no path was found (empty when valid): the waypoint and the best clearance seen there.
   const std::string& failure() const { return failure_; }
-  /// The failure was a waypoint without an IK solution (a lower travel height may do).
+  /// The failure was a waypoint without any IK solution (as opposed to one without a clear one).
   bool unreachable() const { return unreachable_; }
   /// The failure was at the first or the last waypoint (the start's or the goal's own
   /// surroundings, which no other travel height changes).
