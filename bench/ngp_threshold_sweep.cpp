@@ -207,6 +207,15 @@ int main(int argc, char** argv) {
         rows.push_back(f);
       }
     }
+    // NGP_SWEEP_HAZE=P1,P2,...: the same threshold with haze (no density of P within
+    // NGP_SWEEP_HAZE_RADIUS, default 1 cm) freed.
+    if (const char* e = std::getenv("NGP_SWEEP_HAZE"))
+      for (double p : numbers(e)) {
+        server::ExtractionOptions f = eo;
+        f.haze_peak_density = p;
+        if (const char* r = std::getenv("NGP_SWEEP_HAZE_RADIUS")) f.haze_radius_m = std::atof(r);
+        rows.push_back(f);
+      }
     // NGP_SWEEP_SPECKS=V1,V2,...: the same threshold with specks smaller than V (m^3) freed.
     if (const char* e = std::getenv("NGP_SWEEP_SPECKS"))
       for (double m : numbers(e)) {
@@ -229,6 +238,12 @@ int main(int argc, char** argv) {
       char extra[96];
       std::snprintf(extra, sizeof(extra), "_floaters_m%.0fmm_T%.2f_K%d", 1e3 * eo.floater_margin_m,
                     eo.surface_transmittance, eo.carve_views);
+      label += extra;
+    }
+    if (eo.haze_peak_density > 0) {
+      char extra[64];
+      std::snprintf(extra, sizeof(extra), "_haze%.0f_r%.0fmm", eo.haze_peak_density,
+                    1e3 * eo.haze_radius_m);
       label += extra;
     }
     if (eo.min_component_m3 > 0)

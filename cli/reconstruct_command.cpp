@@ -84,6 +84,15 @@ Runner addReconstructCommand(CLI::App& app) {
                   "freed (0: off)")
       ->check(CLI::Range(0.0, 1e-3))
       ->capture_default_str();
+  cmd->add_option("--haze-peak", a->o.extraction.haze_peak_density,
+                  "density surface: solid voxels with no density of at least this (1/m) within "
+                  "--haze-radius are haze and freed (0: off)")
+      ->check(CLI::Range(0.0, 1e6))
+      ->capture_default_str();
+  cmd->add_option("--haze-radius", a->o.extraction.haze_radius_m,
+                  "density surface: how far the haze rule looks for a surface's peak (m)")
+      ->check(CLI::Range(0.0, 0.05))
+      ->capture_default_str();
   cmd->add_option("--unobserved", a->unobserved, "space no camera saw: occupied | free")
       ->check(CLI::IsMember({"occupied", "free"}))
       ->capture_default_str();

@@ -39,6 +39,22 @@ TEST_P(ScanPlanOnScene, ViewsAreReachableClearAndCoverTheWorkspace) {
     EXPECT_EQ(robot::scanCoverage(plan.views, cell, one_cell), 1.0)
         << GetParam() << ": corner " << p.transpose();
   }
+  // The strip along the base's side, at the height of the goals, is seen from the inside: by
+  // three or more cameras at least 10 cm further out than it (not only sideways or from above).
+  for (double f : {0.1, 0.3, 0.5, 0.7, 0.9}) {
+    const Eigen::Vector3d p(ws.min().x() + 0.03, ws.min().y() + f * ws.sizes().y(),
+                            scene.table.top_z + 0.08);
+    robot::ScanPlanOptions one_cell = o;
+    one_cell.min_views_per_cell = 1;
+    int from_inside = 0;
+    for (const robot::ScanView& v : plan.views)
+      if (const Eigen::Vector3d to = v.T_base_camera.translation() - p;
+          to.x() > 0.1 && std::abs(to.y()) < std::tan(35 * M_PI / 180) * to.x() &&
+          robot::scanCoverage({v}, Eigen::AlignedBox3d(p, p + Eigen::Vector3d::Constant(1e-3)),
+                              one_cell) == 1.0)
+        ++from_inside;
+    EXPECT_GE(from_inside, 3) << GetParam() << ": near-side point " << p.transpose();
+  }
   for (const robot::ScanView& v : plan.views) {
     ASSERT_TRUE(model.withinLimits(v.q));
     EXPECT_GE(robot::priorClearance(model, ws, scene.table.top_z, v.q), o.buffer_m - 1e-9);
@@ -80,6 +96,13 @@ TEST(ScanPlan, BadOptionsNameTheField) {
   o = {};
   o.corner_elevations_deg = {0};
   EXPECT_NE(o.validate().find("corner_elevations_deg must be within (0, 90]"), std::string::npos);
+  o = {};
+  o.near_side_elevations_deg = {120};
+  EXPECT_NE(o.validate().find("near_side_elevations_deg must be within (0, 90]"),
+            std::string::npos);
+  o = {};
+  o.near_side_views = -1;
+  EXPECT_NE(o.validate().find("near_side_views must be in [0, 64]"), std::string::npos);
   const robot::RobotModel model = robot::RobotModel::panda();
   EXPECT_THROW(robot::planScan(model, Eigen::AlignedBox3d(), 0, Eigen::VectorXd::Zero(7)),
                std::invalid_argument);

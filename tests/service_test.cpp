@@ -772,7 +772,11 @@ TEST_F(ServiceTest, RobotReconstructCommandWritesTheResults) {
   EXPECT_GT(esdf.values().size(), 1000u);
   EXPECT_EQ(ngpmpc::readEsdfVdb(out / "esdf.vdb").spec().dims, esdf.spec().dims);
   EXPECT_TRUE(fs::exists(out / "mesh.ply"));
-  EXPECT_NE(readFile(out / "report.json").find("ngpmpc-reconstruction/1"), std::string::npos);
+  const std::string report = readFile(out / "report.json");
+  EXPECT_NE(report.find("ngpmpc-reconstruction/1"), std::string::npos);
+  // A robot's scan trains on every frame by default (a held-out view is coverage lost).
+  EXPECT_NE(report.find("\"held_out\":0"), std::string::npos) << report.substr(0, 400);
+  EXPECT_NE(report.find("\"train\":24"), std::string::npos) << report.substr(0, 400);
 
   // `scan --camera folder:DIR`: a recorded scan uploaded as stored, with its poses (no arm).
   const fs::path summary = kOut / "folder_scan.json";

@@ -25,6 +25,10 @@ void ServerArgs::add(CLI::App* cmd) {
 void JobArgs::add(CLI::App* cmd) {
   cmd->add_option("--iterations", iterations, "training steps (0: the server's default)");
   cmd->add_option("--esdf-voxel", esdf_voxel, "ESDF voxel in m (0: 300 x 250 x 90 grid)");
+  cmd->add_option("--holdout-every", holdout_every,
+                  "hold out every N-th frame for the PSNR (-1: none, 0: the server's default)")
+      ->check(CLI::Range(-1, 1000))
+      ->capture_default_str();
   cmd->add_option("--unobserved", unobserved, "occupied | free")
       ->check(CLI::IsMember({"occupied", "free"}))
       ->capture_default_str();
@@ -34,6 +38,7 @@ rpb::JobOptions JobArgs::options() const {
   rpb::JobOptions o;
   o.set_iterations(iterations);
   o.set_esdf_voxel_m(esdf_voxel);
+  o.set_holdout_every(holdout_every);
   o.set_unobserved(unobserved == "free" ? rpb::UNOBSERVED_FREE : rpb::UNOBSERVED_OCCUPIED);
   return o;
 }

@@ -19,9 +19,13 @@ struct ServerArgs {
   ClientOptions resolve() const;
 };
 
-/// --iterations, --esdf-voxel and --unobserved: the job options a robot command may set.
+/// --iterations, --esdf-voxel, --unobserved and --holdout-every: the job options a robot command
+/// may set.
 struct JobArgs {
   uint32_t iterations = 0;
+  /// -1: every frame trains (a robot's scan is planned for coverage, and a view held out for the
+  /// PSNR is coverage lost); 0: the server's default; N: every N-th frame is held out.
+  int holdout_every = -1;
   double esdf_voxel = 0;
   std::string unobserved = "occupied";
   void add(CLI::App* cmd);

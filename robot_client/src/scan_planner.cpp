@@ -1,5 +1,6 @@
 #include "ngpmpc/robot/scan_planner.h"
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <stdexcept>
@@ -28,6 +29,13 @@ std::string ScanPlanOptions::validate() const {
       return "corner_elevations_deg must be within (0, 90], got " + std::to_string(e);
   if (!(corner_distance_m > 0) || corner_distance_m > 2)
     return "corner_distance_m must be in (0, 2]";
+  if (near_side_views < 0 || near_side_views > 64)
+    return "near_side_views must be in [0, 64], got " + std::to_string(near_side_views);
+  for (double e : near_side_elevations_deg)
+    if (!(e > 0 && e <= 90))
+      return "near_side_elevations_deg must be within (0, 90], got " + std::to_string(e);
+  if (!(near_side_distance_m > 0) || near_side_distance_m > 2)
+    return "near_side_distance_m must be in (0, 2]";
   if (elevations_deg.empty() || distances_m.empty() || rolls_deg.empty())
     return "elevations_deg, distances_m and rolls_deg must not be empty";
   for (double e : elevations_deg)
@@ -166,6 +174,30 @@ ScanPlan planScan(const RobotModel& model, const Eigen::AlignedBox3d& ws, double
           corner + o.corner_distance_m * Eigen::Vector3d(std::cos(el) * inward.x(),
                                                          std::cos(el) * inward.y(), std::sin(el)),
           corner);
+    }
+  }
+  // Views of the side nearest the base (of the four, the one whose edge line passes closest to
+  // the base's origin), from the inside, looking back at points spread along it.
+  if (o.near_side_views > 0) {
+    const double dist[4] = {std::abs(ws.min().x()), std::abs(ws.max().x()), std::abs(ws.min().y()),
+                            std::abs(ws.max().y())};
+    const int side = int(std::min_element(dist, dist + 4) - dist);
+    const int along = side < 2 ? 1 : 0, across = 1 - along;
+    Eigen::Vector2d inward = Eigen::Vector2d::Zero();
+    inward[across] = (side % 2 == 0) ? 1.0 : -1.0;
+    const double inset = 0.03;
+    for (int n = 0; n < o.near_side_views; ++n) {
+      Eigen::Vector3d look;
+      look[across] = (side % 2 == 0 ? ws.min()[across] : ws.max()[across]) + inward[across] * inset;
+      look[along] = ws.min()[along] + (n + 0.5) / o.near_side_views * ws.sizes()[along];
+      look.z() = target.z();
+      for (double elevation : o.near_side_elevations_deg) {
+        const double el = elevation * M_PI / 180;
+        tryView(look + o.near_side_distance_m * Eigen::Vector3d(std::cos(el) * inward.x(),
+                                                                std::cos(el) * inward.y(),
+                                                                std::sin(el)),
+                look);
+      }
     }
   }
   // A short tour: nearest neighbour in joint space from the start.

@@ -433,6 +433,29 @@ int64_t removeSpecks(DenseGrid& field, int64_t min_voxels) {
   return freed;
 }
 
+// The largest value of `v` (dims `d`, z fastest) within `r` voxels along each axis: a cube's
+// maximum, as three passes of a running maximum along one axis each.
+std::vector<float> cubeMaximum(const std::vector<float>& v, const Eigen::Vector3i& d, int r) {
+  std::vector<float> a = v, b(v.size());
+  const int64_t stride[3] = {int64_t(d.y()) * d.z(), d.z(), 1};
+  for (int axis = 0; axis < 3; ++axis) {
+    const int n = d[axis];
+    const int64_t s = stride[axis];
+    // Every line along `axis`: its start indices are those with coordinate 0 on that axis.
+    tbb::parallel_for(int64_t(0), int64_t(v.size()), [&](int64_t start) {
+      if ((start / s) % n != 0) return;
+      for (int i = 0; i < n; ++i) {
+        float m = a[size_t(start + i * s)];
+        for (int k = std::max(0, i - r); k <= std::min(n - 1, i + r); ++k)
+          m = std::max(m, a[size_t(start + k * s)]);
+        b[size_t(start + i * s)] = m;
+      }
+    });
+    std::swap(a, b);
+  }
+  return a;
+}
+
 }  // namespace
 
 ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& camera,
@@ -506,6 +529,24 @@ ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& c
     if (!(o.min_component_m3 >= 0 && o.min_component_m3 <= 1e-3))
       throw std::invalid_argument("min_component_m3 must be in [0, 1e-3] m^3, got " +
                                   std::to_string(o.min_component_m3));
+    if (!(o.haze_peak_density >= 0 && o.haze_peak_density <= 1e6))
+      throw std::invalid_argument("haze_peak_density must be in [0, 1e6] 1/m, got " +
+                                  std::to_string(o.haze_peak_density));
+    if (!(o.haze_radius_m >= 0 && o.haze_radius_m <= 0.05))
+      throw std::invalid_argument("haze_radius_m must be in [0, 0.05] m, got " +
+                                  std::to_string(o.haze_radius_m));
+    if (o.haze_peak_density > 0) {
+      t0 = Clock::now();
+      const std::vector<float> peak =
+          cubeMaximum(density.values(), dspec.dims,
+                      int(std::lround(o.haze_radius_m / dspec.voxel_size_m.minCoeff())));
+      for (size_t n = 0; n < peak.size(); ++n)
+        if (field_grid.values()[n] < 0 && peak[n] < o.haze_peak_density) {
+          field_grid.values()[n] = -field_grid.values()[n];  // free, as far as it was solid
+          ++r.haze_voxels;
+        }
+      r.seconds_floaters += since(t0);
+    }
     if (o.min_component_m3 > 0) {
       t0 = Clock::now();
       r.speck_voxels =

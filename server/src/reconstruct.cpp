@@ -173,6 +173,8 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
       {"carve_floaters", o.extraction.carve_floaters},
       {"floater_margin_m", o.extraction.floater_margin_m},
       {"min_component_m3", o.extraction.min_component_m3},
+      {"haze_peak_density", o.extraction.haze_peak_density},
+      {"haze_radius_m", o.extraction.haze_radius_m},
       {"unobserved", o.extraction.unobserved_free ? "free" : "occupied"},
       {"margin_m", o.extraction.margin_m}};
   report["workspace"] = {
@@ -202,6 +204,8 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
       geo.density_voxels ? double(geo.unobserved_voxels) / double(geo.density_voxels) : 0.0;
   report["speck_share"] =
       geo.density_voxels ? double(geo.speck_voxels) / double(geo.density_voxels) : 0.0;
+  report["haze_share"] =
+      geo.density_voxels ? double(geo.haze_voxels) / double(geo.density_voxels) : 0.0;
   report["floater_share"] =
       geo.density_voxels ? double(geo.floater_voxels) / double(geo.density_voxels) : 0.0;
   std::ofstream(out_dir / "report.json") << report.dump(2) << "\n";

@@ -139,6 +139,7 @@ TEST(DepthSurface, HazeIsFreeAndHollowInsidesStaySolid) {
   o.surface = SurfaceSource::kDensity;
   o.density_threshold = 3;
   o.carve_floaters = false;  // the threshold alone
+  o.haze_peak_density = 0;
   const ExtractionResult thr = extractGeometry(field, kCamera, poses, spec, ws, o);
   EXPECT_LT(thr.esdf.sample(Eigen::Vector3d(0.5, -0.08, 0.05)), 0.f);  // haze is an obstacle
   o.carve_floaters = true;  // which floater carving frees
@@ -172,6 +173,7 @@ TEST(FloaterCarving, SlabSeenThroughIsFreedAndTheSphereStays) {
   const Eigen::Vector3d in_slab(0.5, -0.08, 0.075), on_top(0.5, 0.0, 0.115);
   ExtractionOptions o;
   o.carve_floaters = false;
+  o.haze_peak_density = 0;  // the haze rule would free the slab too (HazeRemoval)
   const ExtractionResult plain = extractGeometry(field, kCamera, poses, spec, ws, o);
   EXPECT_LT(plain.esdf.sample(in_slab), 0.f);  // the threshold alone keeps the floater
   EXPECT_EQ(plain.floater_voxels, 0);
@@ -215,6 +217,42 @@ TEST(SpeckRemoval, SmallDensityInTheAirIsFreed) {
   EXPECT_LT(cleaned.esdf.sample(c.cast<double>()), -0.03f);
   EXPECT_NEAR(cleaned.esdf.sample(Eigen::Vector3d(0.45, 0.05, 0.006)), 0.006, 0.003);  // table
   o.min_component_m3 = -1;
+  EXPECT_THROW(extractGeometry(field, kCamera, poses, spec, ws, o), std::invalid_argument);
+}
+
+// A slab of low density (haze, 50/m) in the air is freed; the sphere and the table, whose
+// density rises steeply at their surfaces, stay, and so does the sphere's hidden inside.
+TEST(HazeRemoval, LowPlateauIsFreedAndSurfacesStay) {
+  const Eigen::Vector3f c(0.5f, 0.f, 0.04f);
+  const Eigen::AlignedBox3f haze(Eigen::Vector3f(0.42f, -0.09f, 0.06f),
+                                 Eigen::Vector3f(0.47f, -0.04f, 0.09f));
+  AnalyticField field(AnalyticField::Density{}, [&](const Eigen::Vector3f& p) {
+    if (p.z() < 0) return 1e4f;
+    if ((p - c).norm() < 0.041f) return (p - c).norm() > 0.035f ? 1e4f : 40.f;  // shell, soft core
+    return haze.contains(p) ? 50.f : 1e-2f;
+  });
+  const Eigen::AlignedBox3d ws(Eigen::Vector3d(0.4, -0.1, 0.0), Eigen::Vector3d(0.6, 0.1, 0.12));
+  const GridSpec spec = GridSpec::covering(ws.min(), ws.max(), 0.004);
+  const std::vector<Eigen::Isometry3d> poses = ring(c.cast<double>(), 0.35, 0.3, 12);
+  const Eigen::Vector3d in_haze(0.445, -0.065, 0.075);
+  ExtractionOptions o;
+  o.carve_floaters = false;
+  o.min_component_m3 = 0;
+  o.haze_peak_density = 0;
+  const ExtractionResult kept = extractGeometry(field, kCamera, poses, spec, ws, o);
+  EXPECT_LT(kept.esdf.sample(in_haze), 0.f);
+  EXPECT_EQ(kept.haze_voxels, 0);
+  o.haze_peak_density = 100;
+  o.haze_radius_m = 0.01;
+  const ExtractionResult cleaned = extractGeometry(field, kCamera, poses, spec, ws, o);
+  EXPECT_GT(cleaned.haze_voxels, 0);
+  EXPECT_GT(cleaned.esdf.sample(in_haze), 0.f);
+  EXPECT_LT(cleaned.esdf.sample(c.cast<double>()), -0.03f);  // the core: freed, then hidden
+  EXPECT_NEAR(cleaned.esdf.sample(Eigen::Vector3d(0.45, 0.05, 0.006)), 0.006, 0.003);  // table
+  o.haze_peak_density = -1;
+  EXPECT_THROW(extractGeometry(field, kCamera, poses, spec, ws, o), std::invalid_argument);
+  o.haze_peak_density = 100;
+  o.haze_radius_m = 0.2;
   EXPECT_THROW(extractGeometry(field, kCamera, poses, spec, ws, o), std::invalid_argument);
 }
 

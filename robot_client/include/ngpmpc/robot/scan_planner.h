@@ -36,6 +36,12 @@ struct ScanPlanOptions {
   /// out of every view of the rings above, and space no camera saw counts as occupied.
   std::vector<double> corner_elevations_deg = {30, 45};
   double corner_distance_m = 0.40;
+  /// Views of the workspace's side nearest the robot's base, from the inside (looking back
+  /// towards the base and down at points spread along that side, low over the table): the rings
+  /// above see that strip only sideways and at grazing angles, and the arm reaches goals there.
+  int near_side_views = 5;  ///< points along the side, each seen once per elevation
+  std::vector<double> near_side_elevations_deg = {35, 55};
+  double near_side_distance_m = 0.40;
   double min_depth_m = 0.1, max_depth_m = 1.5;
   double buffer_m = 0.02;  ///< robot spheres from the prior
   double cell_m = 0.02;    ///< coverage grid

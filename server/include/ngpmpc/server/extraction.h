@@ -64,6 +64,14 @@ struct ExtractionOptions {
   /// grid's bottom, which lies below the table top by `margin_m`). 0: off. 2 cm^3 by
   /// ngp_threshold_sweep with Table II (docs/RESULTS.md).
   double min_component_m3 = 2e-6;
+  /// kDensity: a solid voxel with no density of at least `haze_peak_density` within
+  /// `haze_radius_m` (a cube) is haze and freed: a surface the cameras saw is a steep rise of
+  /// density, haze a low plateau (beside the robot's base, seen only at grazing angles, it fills
+  /// the space where the arm reaches). What lies behind surfaces stays occupied by the
+  /// visibility rule. 0: off. 120/m within 2 cm by ngp_threshold_sweep with Table II
+  /// (docs/RESULTS.md): object surfaces peak at 200-5000/m, the haze beside the base at 50-180.
+  double haze_peak_density = 120;
+  double haze_radius_m = 0.02;
   bool unobserved_free = false;  ///< space no camera saw is occupied unless this is set
   double margin_m = 0.02;        ///< density grid beyond the ESDF grid and workspace
 };
@@ -76,6 +84,7 @@ struct ExtractionResult {
   int64_t density_voxels = 0;
   int64_t floater_voxels = 0;  ///< dense voxels freed by `carve_floaters`
   int64_t speck_voxels = 0;    ///< voxels freed by `min_component_m3`
+  int64_t haze_voxels = 0;     ///< voxels freed by `haze_peak_density`
   double open_edge_share = 0;  ///< of the mesh edges inside the workspace
   double seconds_density = 0, seconds_mesh = 0, seconds_visibility = 0, seconds_esdf = 0,
          seconds_floaters = 0;
