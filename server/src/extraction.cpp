@@ -441,9 +441,9 @@ std::vector<float> cubeMaximum(const std::vector<float>& v, const Eigen::Vector3
   for (int axis = 0; axis < 3; ++axis) {
     const int n = d[axis];
     const int64_t s = stride[axis];
-    // Every line along `axis`: its start indices are those with coordinate 0 on that axis.
-    tbb::parallel_for(int64_t(0), int64_t(v.size()), [&](int64_t start) {
-      if ((start / s) % n != 0) return;
+    // Line `line` along `axis` starts at coordinate 0 on that axis.
+    tbb::parallel_for(int64_t(0), int64_t(v.size()) / n, [&](int64_t line) {
+      const int64_t start = (line / s) * n * s + line % s;
       for (int i = 0; i < n; ++i) {
         float m = a[size_t(start + i * s)];
         for (int k = std::max(0, i - r); k <= std::min(n - 1, i + r); ++k)
