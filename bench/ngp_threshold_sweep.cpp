@@ -208,7 +208,7 @@ int main(int argc, char** argv) {
       }
     }
     // NGP_SWEEP_HAZE=P1,P2,...: the same threshold with haze (no density of P within
-    // NGP_SWEEP_HAZE_RADIUS, default 1 cm) freed.
+    // NGP_SWEEP_HAZE_RADIUS, default ExtractionOptions::haze_radius_m) freed.
     if (const char* e = std::getenv("NGP_SWEEP_HAZE"))
       for (double p : numbers(e)) {
         server::ExtractionOptions f = eo;

@@ -434,7 +434,8 @@ int64_t removeSpecks(DenseGrid& field, int64_t min_voxels) {
 }
 
 // The largest value of `v` (dims `d`, z fastest) within `r` voxels along each axis: a cube's
-// maximum, as three passes of a running maximum along one axis each.
+// maximum, as three passes of a windowed maximum along one axis each (2r + 1 reads per voxel
+// and pass; r is 10 at the defaults).
 std::vector<float> cubeMaximum(const std::vector<float>& v, const Eigen::Vector3i& d, int r) {
   std::vector<float> a = v, b(v.size());
   const int64_t stride[3] = {int64_t(d.y()) * d.z(), d.z(), 1};
@@ -503,6 +504,16 @@ ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& c
   } else {
     for (size_t n = 0; n < density.values().size(); ++n)
       field_grid.values()[n] = logField(density.values()[n]);
+    // Every option is checked before any work.
+    if (!(o.min_component_m3 >= 0 && o.min_component_m3 <= 1e-3))
+      throw std::invalid_argument("min_component_m3 must be in [0, 1e-3] m^3, got " +
+                                  std::to_string(o.min_component_m3));
+    if (!(o.haze_peak_density >= 0 && o.haze_peak_density <= 1e6))
+      throw std::invalid_argument("haze_peak_density must be in [0, 1e6] 1/m, got " +
+                                  std::to_string(o.haze_peak_density));
+    if (!(o.haze_radius_m >= 0 && o.haze_radius_m <= 0.05))
+      throw std::invalid_argument("haze_radius_m must be in [0, 0.05] m, got " +
+                                  std::to_string(o.haze_radius_m));
     auto t0 = Clock::now();
     if (o.carve_floaters && !(o.floater_margin_m >= 0 && o.floater_margin_m <= 0.05))
       throw std::invalid_argument("floater_margin_m must be in [0, 0.05] m, got " +
@@ -526,15 +537,6 @@ ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& c
       r.seconds_floaters = since(t0);
       t0 = Clock::now();
     }
-    if (!(o.min_component_m3 >= 0 && o.min_component_m3 <= 1e-3))
-      throw std::invalid_argument("min_component_m3 must be in [0, 1e-3] m^3, got " +
-                                  std::to_string(o.min_component_m3));
-    if (!(o.haze_peak_density >= 0 && o.haze_peak_density <= 1e6))
-      throw std::invalid_argument("haze_peak_density must be in [0, 1e6] 1/m, got " +
-                                  std::to_string(o.haze_peak_density));
-    if (!(o.haze_radius_m >= 0 && o.haze_radius_m <= 0.05))
-      throw std::invalid_argument("haze_radius_m must be in [0, 0.05] m, got " +
-                                  std::to_string(o.haze_radius_m));
     if (o.haze_peak_density > 0) {
       t0 = Clock::now();
       const std::vector<float> peak =

@@ -69,7 +69,9 @@ struct ExtractionOptions {
   /// density, haze a low plateau (beside the robot's base, seen only at grazing angles, it fills
   /// the space where the arm reaches). What lies behind surfaces stays occupied by the
   /// visibility rule. 0: off. 120/m within 2 cm by ngp_threshold_sweep with Table II
-  /// (docs/RESULTS.md): object surfaces peak at 200-5000/m, the haze beside the base at 50-180.
+  /// (docs/RESULTS.md): the objects of tabletop-1 peak at 1000-4800/m (their weakest layers
+  /// at 200-490/m, one of the soup can at 65/m, kept by the layers within 2 cm of it), the haze
+  /// beside the base at 50-180/m.
   double haze_peak_density = 120;
   double haze_radius_m = 0.02;
   bool unobserved_free = false;  ///< space no camera saw is occupied unless this is set
