@@ -220,6 +220,14 @@ int main(int argc, char** argv) {
           f.table_layer_peak_density = std::atof(d);
         rows.push_back(f);
       }
+    // NGP_SWEEP_ROOF=D1,D2,...: the same threshold with the columns under solid roofs filled
+    // where their density reaches D (1/m; 0: off).
+    if (const char* e = std::getenv("NGP_SWEEP_ROOF"))
+      for (double d : numbers(e)) {
+        server::ExtractionOptions f = eo;
+        f.roof_fill_density = d;
+        rows.push_back(f);
+      }
     // NGP_SWEEP_SPECKS=V1,V2,...: the same threshold with specks smaller than V (m^3) freed.
     if (const char* e = std::getenv("NGP_SWEEP_SPECKS"))
       for (double m : numbers(e)) {
@@ -254,6 +262,11 @@ int main(int argc, char** argv) {
       char extra[64];
       std::snprintf(extra, sizeof(extra), "_table%.0fmm_p%.0f", 1e3 * eo.table_layer_m,
                     eo.table_layer_peak_density);
+      label += extra;
+    }
+    if (eo.roof_fill_density > 0) {
+      char extra[32];
+      std::snprintf(extra, sizeof(extra), "_roof%.1f", eo.roof_fill_density);
       label += extra;
     }
     if (eo.min_component_m3 > 0)

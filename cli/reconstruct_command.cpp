@@ -104,6 +104,12 @@ Runner addReconstructCommand(CLI::App& app) {
                   "table plane up holds an object, and keeps its own surface")
       ->check(CLI::Range(0.0, 1e6))
       ->capture_default_str();
+  cmd->add_option("--roof-fill", a->o.extraction.roof_fill_density,
+                  "density surface: under a solid roof, voxels of the same column down to the "
+                  "table with at least this density (1/m) are solid: an object's unseen inside "
+                  "(0: off)")
+      ->check(CLI::Range(0.0, 1e6))
+      ->capture_default_str();
   cmd->add_option("--unobserved", a->unobserved, "space no camera saw: occupied | free")
       ->check(CLI::IsMember({"occupied", "free"}))
       ->capture_default_str();

@@ -182,6 +182,8 @@ TEST(Cli, ReconstructWritesMeshEsdfAndReport) {
   for (const char* key : {"final_loss", "held_out_psnr_db", "mesh", "timings", "pose_refinement"})
     EXPECT_TRUE(rep.contains(key)) << key;
   EXPECT_GT(double(rep["extraction"]["table_layer_m"]), 0.0);
+  EXPECT_GT(double(rep["extraction"]["roof_fill_density"]), 0.0);
+  EXPECT_TRUE(rep.contains("roof_fill_share"));
   for (const char* key : {"found", "z_m", "support", "rms_m", "columns_flattened"})
     EXPECT_TRUE(rep["table_plane"].contains(key)) << key;
   for (const char* f : {"mesh.ply", "esdf.vdb", "esdf.esdf"})
@@ -201,6 +203,10 @@ TEST(Cli, ReconstructWritesMeshEsdfAndReport) {
           " --table-layer 0.2");
   EXPECT_NE(r.status, 0);
   EXPECT_NE(r.output.find("--table-layer"), std::string::npos) << r.output;
+  r = run("reconstruct " + (scan / "transforms.json").string() + " --out " + out.string() +
+          " --roof-fill -1");
+  EXPECT_NE(r.status, 0);
+  EXPECT_NE(r.output.find("--roof-fill"), std::string::npos) << r.output;
 }
 
 }  // namespace

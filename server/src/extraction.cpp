@@ -464,46 +464,77 @@ void requireRange(const char* name, double value, double lo, double hi, const ch
                                 std::to_string(value));
 }
 
+constexpr double kTableSkin = 0.003;  // the table's own density falls off within this
+
+// Runs `column(i, j, zp)` over the grid's columns in parallel, zp the plane's height there, and
+// sums what it returns.
+template <class Column>
+int64_t sumOverColumns(const GridSpec& g, const TablePlane& plane, Column column) {
+  std::atomic<int64_t> sum{0};
+  tbb::parallel_for(0, g.dims.x(), [&](int i) {
+    int64_t local = 0;
+    for (int j = 0; j < g.dims.y(); ++j) {
+      const Eigen::Vector3d p = g.point(i, j, 0);
+      local += column(i, j, plane.z(p.x(), p.y()));
+    }
+    sum += local;
+  });
+  return sum.load();
+}
+
 // Puts the surface of each table-only column of `field` (negative solid) on the plane: see
 // ExtractionOptions::table_layer_m. Returns the number of columns changed.
 int64_t flattenTable(DenseGrid& field, const DenseGrid& density, const TablePlane& plane,
                      double layer_m, double peak_density) {
-  constexpr double kTableSkin = 0.003;  // the table's own density falls off within this
   const GridSpec& g = field.spec();
-  const int nx = g.dims.x(), ny = g.dims.y(), nz = g.dims.z();
+  const int nz = g.dims.z();
   const double vz = g.voxel_size_m.z();
-  std::atomic<int64_t> columns{0};
-  tbb::parallel_for(0, nx, [&](int i) {
-    int64_t local = 0;
-    for (int j = 0; j < ny; ++j) {
-      const Eigen::Vector3d p = g.point(i, j, 0);
-      const double zp = plane.z(p.x(), p.y());
-      const int below = int(std::floor((zp - g.origin_m.z()) / vz));  // highest voxel under it
-      const int top = int(std::floor((zp + layer_m - g.origin_m.z()) / vz)) + 1;
-      if (below < 0 || below + 1 >= nz) continue;
-      // Under the plane is the table, in every column (objects stand on it): weak density
-      // there, seen through an object's weak lower walls, must not leave a pocket under it.
-      for (int k = 0; k <= below; ++k) {
-        float& f = field.at(i, j, k);
-        f = std::min({f, float((g.point(i, j, k).z() - zp) / vz), -1e-3f});
-      }
-      if (top >= nz || field.at(i, j, top) < 0) continue;
-      bool weak = true;
-      for (int k = below + 1; k < nz && weak; ++k)
-        weak = g.point(i, j, k).z() < zp + kTableSkin || density.at(i, j, k) < peak_density;
-      if (!weak) continue;
-      // Linear in the height about the plane: marching cubes then crosses exactly at zp.
-      field.at(i, j, below) = std::min(float((g.point(i, j, below).z() - zp) / vz), -1e-3f);
-      for (int k = below + 1; k < top; ++k) {
-        const float s = std::max(float((g.point(i, j, k).z() - zp) / vz), 1e-3f);
-        float& f = field.at(i, j, k);
-        f = k == below + 1 ? s : std::max(f, s);
-      }
-      ++local;
+  return sumOverColumns(g, plane, [&](int i, int j, double zp) -> int64_t {
+    const int below = int(std::floor((zp - g.origin_m.z()) / vz));  // highest voxel under it
+    const int top = int(std::floor((zp + layer_m - g.origin_m.z()) / vz)) + 1;
+    if (below < 0 || below + 1 >= nz) return 0;
+    // Under the plane is the table, in every column (objects stand on it): weak density
+    // there, seen through an object's weak lower walls, must not leave a pocket under it.
+    for (int k = 0; k <= below; ++k) {
+      float& f = field.at(i, j, k);
+      f = std::min({f, float((g.point(i, j, k).z() - zp) / vz), -1e-3f});
     }
-    columns += local;
+    if (top >= nz || field.at(i, j, top) < 0) return 0;
+    bool weak = true;
+    for (int k = below + 1; k < nz && weak; ++k)
+      weak = g.point(i, j, k).z() < zp + kTableSkin || density.at(i, j, k) < peak_density;
+    if (!weak) return 0;
+    // Linear in the height about the plane: marching cubes then crosses exactly at zp.
+    field.at(i, j, below) = std::min(float((g.point(i, j, below).z() - zp) / vz), -1e-3f);
+    for (int k = below + 1; k < top; ++k) {
+      const float s = std::max(float((g.point(i, j, k).z() - zp) / vz), 1e-3f);
+      float& f = field.at(i, j, k);
+      f = k == below + 1 ? s : std::max(f, s);
+    }
+    return 1;
   });
-  return columns.load();
+}
+
+// ExtractionOptions::roof_fill_density. Returns the number of voxels made solid.
+int64_t fillUnderRoofs(DenseGrid& field, const DenseGrid& density, const TablePlane& plane,
+                       double fill_density) {
+  const GridSpec& g = field.spec();
+  return sumOverColumns(g, plane, [&](int i, int j, double zp) -> int64_t {
+    int64_t filled = 0;
+    bool roofed = false;
+    for (int k = g.dims.z() - 1; k >= 0; --k) {
+      const double z = g.point(i, j, k).z();
+      if (z <= zp) break;  // the table: flattenTable's business
+      float& f = field.at(i, j, k);
+      if (f < 0) {
+        roofed = roofed || z >= zp + kTableSkin;
+      } else if (roofed && density.at(i, j, k) >= fill_density) {
+        f = -0.5f;
+        ++filled;
+      }
+    }
+    return filled;
+  });
 }
 
 }  // namespace
@@ -636,6 +667,7 @@ ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& c
     requireRange("haze_radius_m", o.haze_radius_m, 0, 0.05, "[0, 0.05] m");
     requireRange("table_layer_m", o.table_layer_m, 0, 0.05, "[0, 0.05] m");
     requireRange("table_layer_peak_density", o.table_layer_peak_density, 0, 1e6, "[0, 1e6] 1/m");
+    requireRange("roof_fill_density", o.roof_fill_density, 0, 1e6, "[0, 1e6] 1/m");
     if (o.carve_floaters)
       requireRange("floater_margin_m", o.floater_margin_m, 0, 0.05, "[0, 0.05] m");
     auto t0 = Clock::now();
@@ -683,6 +715,14 @@ ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& c
       if (r.table.found)
         r.table_columns =
             flattenTable(field_grid, density, r.table, o.table_layer_m, o.table_layer_peak_density);
+      r.seconds_floaters += since(t0);
+      t0 = Clock::now();
+    }
+    if (o.roof_fill_density > 0) {
+      t0 = Clock::now();
+      TablePlane floor = r.table;
+      if (!floor.found) floor.a = workspace.min().z(), floor.b = floor.c = 0;
+      r.roof_voxels = fillUnderRoofs(field_grid, density, floor, o.roof_fill_density);
       r.seconds_floaters += since(t0);
       t0 = Clock::now();
     }

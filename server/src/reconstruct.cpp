@@ -177,6 +177,7 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
       {"haze_radius_m", o.extraction.haze_radius_m},
       {"table_layer_m", o.extraction.table_layer_m},
       {"table_layer_peak_density", o.extraction.table_layer_peak_density},
+      {"roof_fill_density", o.extraction.roof_fill_density},
       {"unobserved", o.extraction.unobserved_free ? "free" : "occupied"},
       {"margin_m", o.extraction.margin_m}};
   report["workspace"] = {
@@ -213,6 +214,8 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
                            {"support", geo.table.support},
                            {"rms_m", geo.table.rms_m},
                            {"columns_flattened", geo.table_columns}};
+  report["roof_fill_share"] =
+      geo.density_voxels ? double(geo.roof_voxels) / double(geo.density_voxels) : 0.0;
   report["floater_share"] =
       geo.density_voxels ? double(geo.floater_voxels) / double(geo.density_voxels) : 0.0;
   std::ofstream(out_dir / "report.json") << report.dump(2) << "\n";

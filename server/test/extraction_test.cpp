@@ -157,7 +157,7 @@ TEST(DepthSurface, HazeIsFreeAndHollowInsidesStaySolid) {
   EXPECT_THROW(renderDepthMaps(sigma, kCamera, poses, 0.5, 1.0), std::invalid_argument);
 }
 
-// A thin slab above the threshold density that every ray sees through (a floater), beside a
+// A thin slab above a 30/m threshold that every ray sees through (a floater), beside a
 // solid sphere: floater carving frees the slab and leaves the sphere as the threshold made it.
 TEST(FloaterCarving, SlabSeenThroughIsFreedAndTheSphereStays) {
   const Eigen::Vector3f c(0.5f, 0.f, 0.05f);
@@ -172,6 +172,7 @@ TEST(FloaterCarving, SlabSeenThroughIsFreedAndTheSphereStays) {
   const std::vector<Eigen::Isometry3d> poses = ring(c.cast<double>(), 0.35, 0.3, 12);
   const Eigen::Vector3d in_slab(0.5, -0.08, 0.075), on_top(0.5, 0.0, 0.115);
   ExtractionOptions o;
+  o.density_threshold = 30;  // under the slab's density
   o.carve_floaters = false;
   o.haze_peak_density = 0;  // the haze rule would free the slab too (HazeRemoval)
   const ExtractionResult plain = extractGeometry(field, kCamera, poses, spec, ws, o);
@@ -220,8 +221,9 @@ TEST(SpeckRemoval, SmallDensityInTheAirIsFreed) {
   EXPECT_THROW(extractGeometry(field, kCamera, poses, spec, ws, o), std::invalid_argument);
 }
 
-// A slab of low density (haze, 50/m) in the air is freed; the sphere and the table, whose
-// density rises steeply at their surfaces, stay, and so does the sphere's hidden inside.
+// A slab of low density (haze, 50/m, over a 30/m threshold) in the air is freed; the sphere and the
+// table, whose density rises steeply at their surfaces, stay, and so does the sphere's hidden
+// inside.
 TEST(HazeRemoval, LowPlateauIsFreedAndSurfacesStay) {
   const Eigen::Vector3f c(0.5f, 0.f, 0.04f);
   const Eigen::AlignedBox3f haze(Eigen::Vector3f(0.42f, -0.09f, 0.06f),
@@ -236,6 +238,7 @@ TEST(HazeRemoval, LowPlateauIsFreedAndSurfacesStay) {
   const std::vector<Eigen::Isometry3d> poses = ring(c.cast<double>(), 0.35, 0.3, 12);
   const Eigen::Vector3d in_haze(0.445, -0.065, 0.075);
   ExtractionOptions o;
+  o.density_threshold = 30;  // under the haze's density
   o.carve_floaters = false;
   o.min_component_m3 = 0;
   o.haze_peak_density = 0;
@@ -334,6 +337,58 @@ TEST_F(TableFlattening, NoTableNoPlaneAndBadValuesNamed) {
   o.table_layer_m = 0.015;
   o.table_layer_peak_density = -1;
   EXPECT_THROW(run(o), std::invalid_argument);
+}
+
+// A box whose top is dense and whose side walls stay under the surface threshold (seen only at
+// grazing angles), with an under-dense inside, and a dense shelf with
+// clear air under it, on a soft table; a low ring of cameras looks at the box through its weak
+// walls.
+class RoofFill : public ::testing::Test {
+ protected:
+  static float sigma(const Eigen::Vector3f& p) {
+    const float h = p.z();
+    const auto in = [&](float x0, float x1, float y0, float y1, float z0, float z1) {
+      return p.x() > x0 && p.x() < x1 && p.y() > y0 && p.y() < y1 && h > z0 && h < z1;
+    };
+    if (in(0.46f, 0.54f, -0.04f, 0.04f, -0.02f, 0.05f)) {
+      if (h > 0.044f) return 5e3f;                                         // the top
+      return in(0.464f, 0.536f, -0.036f, 0.036f, -1.f, 1.f) ? 8.f : 15.f;  // inside, walls
+    }
+    if (in(0.56f, 0.59f, -0.08f, -0.04f, 0.04f, 0.046f)) return 3e3f;  // the shelf
+    return 300.f * std::exp(-h * h / (0.003f * 0.003f)) + (h < 0 ? 20.f : 0.5f);
+  }
+  ExtractionResult run(const ExtractionOptions& o) {
+    AnalyticField field(AnalyticField::Density{}, &RoofFill::sigma);
+    std::vector<Eigen::Isometry3d> poses = ring(Eigen::Vector3d(0.5, 0, 0.03), 0.35, 0.3, 12);
+    for (const Eigen::Isometry3d& T : ring(Eigen::Vector3d(0.5, 0, 0.02), 0.35, 0.005, 12))
+      poses.push_back(T);
+    return extractGeometry(field, kCamera, poses, GridSpec::covering(ws_.min(), ws_.max(), 0.004),
+                           ws_, o);
+  }
+  const Eigen::AlignedBox3d ws_{Eigen::Vector3d(0.4, -0.1, 0.0), Eigen::Vector3d(0.6, 0.1, 0.12)};
+};
+
+TEST_F(RoofFill, UnseenInsideIsSolidAndClearAirUnderAShelfStaysFree) {
+  ExtractionOptions o;
+  o.roof_fill_density = 5;
+  const ExtractionResult r = run(o);
+  EXPECT_GT(r.roof_voxels, 0);
+  EXPECT_LT(r.esdf.sample(Eigen::Vector3d(0.5, 0.0, 0.02)), -0.01f);      // the inside
+  EXPECT_LT(r.esdf.sample(Eigen::Vector3d(0.5, 0.0, 0.006)), 0.f);        // down to the table
+  EXPECT_GT(r.esdf.sample(Eigen::Vector3d(0.575, -0.06, 0.02)), 0.005f);  // under the shelf
+  EXPECT_GT(r.esdf.sample(Eigen::Vector3d(0.5, 0.07, 0.02)), 0.01f);      // beside the box
+  // Without the rule the low cameras see the inside through the weak walls: free.
+  o.roof_fill_density = 0;
+  const ExtractionResult k = run(o);
+  EXPECT_EQ(k.roof_voxels, 0);
+  EXPECT_GT(k.esdf.sample(Eigen::Vector3d(0.5, 0.0, 0.02)), 0.f);
+  o.roof_fill_density = -1;
+  try {
+    run(o);
+    FAIL() << "a negative roof_fill_density was accepted";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("roof_fill_density"), std::string::npos) << e.what();
+  }
 }
 
 // A wall stands between every camera and the box behind it.

@@ -70,8 +70,11 @@ struct ExtractionOptions {
   /// kDepth: within this distance in front of the carved surface the density threshold
   /// decides (0: the carved surface alone).
   double density_band_m = 0.0;
-  double density_threshold = 30.0;  ///< kDensity: surface density (1/m); kDepth: hidden space below
-                                    ///< it is free when `unobserved_free` (by ngp_threshold_sweep)
+  /// kDensity: surface density (1/m); kDepth: hidden space below it is free when
+  /// `unobserved_free`. 50/m by ngp_threshold_sweep with the roof rule (docs/RESULTS.md): 30/m
+  /// left the objects 1-3 mm fat; without the roof rule 50/m opened their weak walls (collision
+  /// 21-37 %); 80/m is under most of the table's peaks, so no table plane is found.
+  double density_threshold = 50.0;
   /// kDensity: dense voxels that `carve_views` cameras see more than `floater_margin_m` past
   /// (depth maps at `surface_transmittance`) are free: haze and floaters the rays went through.
   /// On by ngp_threshold_sweep with Table II (docs/RESULTS.md): the floaters it frees in the
@@ -106,6 +109,15 @@ struct ExtractionOptions {
   /// rule's peak, not swept here.
   double table_layer_m = 0.015;
   double table_layer_peak_density = 120;
+  /// kDensity: under a solid voxel (a roof, 3 mm or more above the table plane or, with no
+  /// plane found, the workspace's bottom), every voxel of the same column down to the table
+  /// whose density reaches this (1/m) is solid. The inside of an object has never been seen,
+  /// and the field leaves it at a few to a few tens per metre; where the object's side walls
+  /// stay under the surface threshold (seen only at grazing angles), the visibility rule sees
+  /// into it through them and frees it. Free space that cameras looked through falls to about
+  /// 1/m. 0: off. 10/m by ngp_threshold_sweep (docs/RESULTS.md; 2, 5 and 20 measured beside it):
+  /// on tabletop-3 at 2000 steps it takes the collision share from 16.5 % to 2.3 %.
+  double roof_fill_density = 10;
   bool unobserved_free = false;  ///< space no camera saw is occupied unless this is set
   double margin_m = 0.02;        ///< density grid beyond the ESDF grid and workspace
 };
@@ -121,6 +133,7 @@ struct ExtractionResult {
   int64_t haze_voxels = 0;     ///< voxels freed by `haze_peak_density`
   TablePlane table;            ///< the fitted table top (kDensity with `table_layer_m` > 0)
   int64_t table_columns = 0;   ///< columns whose surface was put on the table plane
+  int64_t roof_voxels = 0;     ///< voxels made solid by `roof_fill_density`
   double open_edge_share = 0;  ///< of the mesh edges inside the workspace
   double seconds_density = 0, seconds_mesh = 0, seconds_visibility = 0, seconds_esdf = 0,
          seconds_floaters = 0;
