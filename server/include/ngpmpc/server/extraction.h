@@ -73,7 +73,8 @@ struct ExtractionOptions {
   /// kDensity: surface density (1/m); kDepth: hidden space below it is free when
   /// `unobserved_free`. 50/m by ngp_threshold_sweep with the roof rule (docs/RESULTS.md): 30/m
   /// left the objects 1-3 mm fat; without the roof rule 50/m opened their weak walls (collision
-  /// 21-37 %); 80/m is under most of the table's peaks, so no table plane is found.
+  /// 21-37 %); at 80/m no table plane is found on tabletop-3 (the fit needs peaks at the
+  /// threshold; at 50/m and 2000 steps 22 % of the columns support it, against the 20 % needed).
   double density_threshold = 50.0;
   /// kDensity: dense voxels that `carve_views` cameras see more than `floater_margin_m` past
   /// (depth maps at `surface_transmittance`) are free: haze and floaters the rays went through.
@@ -114,9 +115,10 @@ struct ExtractionOptions {
   /// whose density reaches this (1/m) is solid. The inside of an object has never been seen,
   /// and the field leaves it at a few to a few tens per metre; where the object's side walls
   /// stay under the surface threshold (seen only at grazing angles), the visibility rule sees
-  /// into it through them and frees it. Free space that cameras looked through falls to about
-  /// 1/m. 0: off. 10/m by ngp_threshold_sweep (docs/RESULTS.md; 2, 5 and 20 measured beside it):
-  /// on tabletop-3 at 2000 steps it takes the collision share from 16.5 % to 2.3 %.
+  /// into it through them and frees it. Free space that cameras looked through falls to 1-2/m
+  /// (medians 5-50 mm from surfaces on tabletop-3). 0: off. 10/m by ngp_threshold_sweep
+  /// (docs/RESULTS.md; 2, 5 and 20 measured beside it): on tabletop-3 at 2000 steps it takes the
+  /// collision share from 16.5 % to 2.3 %.
   double roof_fill_density = 10;
   bool unobserved_free = false;  ///< space no camera saw is occupied unless this is set
   double margin_m = 0.02;        ///< density grid beyond the ESDF grid and workspace
