@@ -340,7 +340,7 @@ TEST_F(TableFlattening, NoTableNoPlaneAndBadValuesNamed) {
 }
 
 // A box whose top is dense and whose side walls stay under the surface threshold (seen only at
-// grazing angles), with an under-dense inside, and a dense shelf with
+// grazing angles), with an under-dense inside (12/m), and a dense shelf with
 // clear air under it, on a soft table; a low ring of cameras looks at the box through its weak
 // walls.
 class RoofFill : public ::testing::Test {
@@ -351,8 +351,8 @@ class RoofFill : public ::testing::Test {
       return p.x() > x0 && p.x() < x1 && p.y() > y0 && p.y() < y1 && h > z0 && h < z1;
     };
     if (in(0.46f, 0.54f, -0.04f, 0.04f, -0.02f, 0.05f)) {
-      if (h > 0.044f) return 5e3f;                                         // the top
-      return in(0.464f, 0.536f, -0.036f, 0.036f, -1.f, 1.f) ? 8.f : 15.f;  // inside, walls
+      if (h > 0.044f) return 5e3f;                                          // the top
+      return in(0.464f, 0.536f, -0.036f, 0.036f, -1.f, 1.f) ? 12.f : 15.f;  // inside, walls
     }
     if (in(0.56f, 0.59f, -0.08f, -0.04f, 0.04f, 0.046f)) return 3e3f;  // the shelf
     return 300.f * std::exp(-h * h / (0.003f * 0.003f)) + (h < 0 ? 20.f : 0.5f);
@@ -369,8 +369,7 @@ class RoofFill : public ::testing::Test {
 };
 
 TEST_F(RoofFill, UnseenInsideIsSolidAndClearAirUnderAShelfStaysFree) {
-  ExtractionOptions o;
-  o.roof_fill_density = 5;
+  ExtractionOptions o;  // the defaults: a 50/m surface, the roof rule at 10/m
   const ExtractionResult r = run(o);
   EXPECT_GT(r.roof_voxels, 0);
   EXPECT_LT(r.esdf.sample(Eigen::Vector3d(0.5, 0.0, 0.02)), -0.01f);      // the inside
