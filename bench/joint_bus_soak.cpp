@@ -33,8 +33,9 @@
 #include "bench_util.h"
 #include "ngpmpc/bus/joint_bus.h"
 #include "ngpmpc/bus/mock_bus.h"
+#include "ngpmpc/common/clock.h"
+#include "ngpmpc/common/periodic_loop.h"
 #include "ngpmpc/robot/joint_bus_master.h"
-#include "ngpmpc/robot/periodic_loop.h"
 
 using namespace ngpmpc;
 
@@ -78,10 +79,10 @@ int main(int argc, char** argv) {
   }
   auto master_bus = bus::openMockBus(name);
   auto tap = bus::openMockBus(name);
-  const robot::RobotModel model = robot::RobotModel::panda();
+  const model::RobotModel model = model::RobotModel::panda();
   // SCHED_FIFO before any thread starts: the master's receive thread inherits it.
   if (rt_priority > 0) {
-    const std::string e = robot::makeRealtime(rt_priority);
+    const std::string e = ngpmpc::makeRealtime(rt_priority);
     std::printf("# master threads: %s\n", e.empty() ? "SCHED_FIFO" : e.c_str());
   }
   robot::JointBusMaster master(*master_bus, model.limits());
@@ -100,9 +101,9 @@ int main(int argc, char** argv) {
   std::thread tap_thread([&] {
     bus::ReceivedFrame rx;
     while (run) {
-      if (tap->receive(&rx, bus::monotonicNs() + 10'000'000) != bus::ReceiveStatus::kFrame)
+      if (tap->receive(&rx, ngpmpc::monotonicNs() + 10'000'000) != bus::ReceiveStatus::kFrame)
         continue;
-      const int64_t now = bus::monotonicNs();
+      const int64_t now = ngpmpc::monotonicNs();
       const uint32_t id = rx.frame.can_id & CAN_SFF_MASK;
       std::lock_guard<std::mutex> lock(mutex);
       if (id >= bus::kJointCommandBaseId && id < bus::kJointCommandBaseId + bus::kJoints) {
@@ -123,12 +124,12 @@ int main(int argc, char** argv) {
   });
 
   // Wait for the drives, enable them, then command a slow sinusoid about the start.
-  while (master.health(bus::monotonicNs()) == robot::BusHealth::kWaiting)
+  while (master.health(ngpmpc::monotonicNs()) == robot::BusHealth::kWaiting)
     std::this_thread::sleep_for(std::chrono::milliseconds(5));
   master.sendRequest(bus::DriveRequest::kEnable);
   while (!master.allIn(bus::DriveState::kEnabled))
     std::this_thread::sleep_for(std::chrono::milliseconds(5));
-  robot::PeriodicLoop loop(rate_hz);
+  ngpmpc::PeriodicLoop loop(rate_hz);
   uint64_t reenabled = 0;
   int64_t last_enable = 0;
   const int64_t cycles = int64_t(minutes * 60 * rate_hz);
@@ -142,7 +143,7 @@ int main(int argc, char** argv) {
       q[j] = q0[j] + amp * std::sin(w * t);
       qd[j] = amp * w * std::cos(w * t);
     }
-    if (master.health(bus::monotonicNs()) != robot::BusHealth::kOk) ++unhealthy;
+    if (master.health(ngpmpc::monotonicNs()) != robot::BusHealth::kOk) ++unhealthy;
     if (!master.allIn(bus::DriveState::kEnabled) && k - last_enable > 10) {
       master.sendRequest(bus::DriveRequest::kEnable);  // a watchdog trip: count, enable again
       ++reenabled;
@@ -168,7 +169,7 @@ int main(int argc, char** argv) {
   auto pct = [&](double p) {
     return round_trip_ms.empty() ? NAN : round_trip_ms[size_t(p * (round_trip_ms.size() - 1))];
   };
-  const robot::LoopStats& ls = loop.stats();
+  const ngpmpc::LoopStats& ls = loop.stats();
   const uint64_t sent = uint64_t(k) * 7;
   const uint64_t accepted = b["accepted_commands"].get<uint64_t>();
   const uint64_t ignored = b["ignored_commands"].get<uint64_t>();  // drive not enabled

@@ -16,7 +16,7 @@ int main(int argc, char** argv) {
   using namespace ngpmpc;
   const int steps = argc > 1 ? std::max(10, std::atoi(argv[1])) : 5000;
   bench::printMachine("mppi_bench: MPPI step time in closed loop, Panda, tabletop-1 ground truth");
-  const robot::RobotModel model = robot::RobotModel::panda();
+  const model::RobotModel model = model::RobotModel::panda();
   const sim::Scene scene =
       sim::loadScene(std::string(NGPMPC_SOURCE_DIR) + "/sim/scenes/tabletop-1.json");
   const sim::GroundTruth truth(scene);

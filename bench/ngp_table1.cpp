@@ -18,8 +18,8 @@
 
 #include "bench_util.h"
 #include "ngpmpc/common/progress.h"
-#include "ngpmpc/server/extraction.h"
-#include "ngpmpc/server/reconstruct.h"
+#include "ngpmpc/recon/extraction.h"
+#include "ngpmpc/recon/reconstruct.h"
 #include "ngpmpc/sim/ground_truth.h"
 #include "ngpmpc/sim/metrics.h"
 #include "saved_field.h"
@@ -40,7 +40,7 @@ int main(int argc, char** argv) {
   std::vector<int> budgets;
   for (int i = 3; i < argc; ++i) budgets.push_back(std::atoi(argv[i]));
   const Eigen::AlignedBox3d ws(scene.workspace_min, scene.workspace_max);
-  const server::TrainingData data = server::loadTrainingData(argv[2], dataset);
+  const recon::TrainingData data = recon::loadTrainingData(argv[2], dataset);
   const CameraIntrinsics camera = data.intrinsics;
   const GridSpec spec = sim::metricGrid(scene);
   const DenseGrid truth = sim::GroundTruth(scene).evaluate(spec, nullptr);
@@ -55,31 +55,31 @@ int main(int argc, char** argv) {
   for (int budget : budgets) {
     const std::filesystem::path dir =
         std::filesystem::path(from ? from : (save ? save : ".")) / std::to_string(budget);
-    server::ExtractionResult r;
+    recon::ExtractionResult r;
     double train_s = 0, extract_s = 0;
-    const server::ExtractionOptions defaults;
+    const recon::ExtractionOptions defaults;
     if (from) {
       DenseGrid density;
       std::vector<Eigen::Isometry3d> poses;
       bench::loadField(dir, &density, &poses);
       std::ifstream(dir / "train_seconds.txt") >> train_s;
       extract_s = bench::seconds([&] {
-        r = server::extractFromDensity(std::move(density), camera, poses, spec, ws, defaults);
+        r = recon::extractFromDensity(std::move(density), camera, poses, spec, ws, defaults);
       });
     } else {
-      server::TrainerConfig config;
+      recon::TrainerConfig config;
       config.iterations = budget;
-      auto trainer = server::makeCpuTrainer(config, server::TrainingData(data),
-                                            server::SceneBox::aroundWorkspace(ws));
+      auto trainer = recon::makeCpuTrainer(config, recon::TrainingData(data),
+                                           recon::SceneBox::aroundWorkspace(ws));
       train_s = bench::seconds([&] {
         for (int i = 0; i < budget; ++i) trainer->step();
       });
       extract_s = bench::seconds([&] {
         DenseGrid density =
-            server::sampleDensity(*trainer, server::densityGridSpec(spec, ws, defaults));
+            recon::sampleDensity(*trainer, recon::densityGridSpec(spec, ws, defaults));
         if (save) bench::saveField(dir, density, dataset, trainer->refinedPoses());
-        r = server::extractFromDensity(std::move(density), camera, trainer->refinedPoses(), spec,
-                                       ws, defaults);
+        r = recon::extractFromDensity(std::move(density), camera, trainer->refinedPoses(), spec, ws,
+                                      defaults);
       });
       if (save) std::ofstream(dir / "train_seconds.txt") << train_s << "\n";
     }

@@ -3,12 +3,14 @@
 // the Table I metrics against the exact ground truth.
 //
 //   ngp_threshold_sweep SCENE.json DIR/transforms.json [iterations] [thresholds...]
-//   environment: NGP_SWEEP_PLOTS=DIR (slices), NGP_SWEEP_NO_POSES=1, NGP_SWEEP_POSE_LR=RATE,
-//   NGP_SWEEP_DISTORTION=WEIGHT, NGP_SWEEP_SPARSITY=WEIGHT, NGP_SWEEP_EXPOSURE_LR=RATE (0: off),
-//   NGP_SWEEP_SEED=N, NGP_SWEEP_UNOBSERVED=both, NGP_SWEEP_TRANSMITTANCE=T1,T2,... (depth-map
-//   surfaces scored, default 0.5; "none" for none), NGP_SWEEP_DEPTH_SCALE=S,
-//   NGP_SWEEP_CARVE_VIEWS=K, NGP_SWEEP_BAND=M, NGP_SWEEP_BAND_THRESHOLD=1/m, NGP_SWEEP_QUANTILE=Q,
-//   NGP_SWEEP_TRUNC=M, NGP_SWEEP_SAVE=DIR (the density grid and refined poses after training),
+//   environment: NGP_SWEEP_PLOTS=DIR (slices), NGP_SWEEP_TRAIN="name=value;name=value" (trainer
+//   parameters by their names in recon::trainerParameters(), "hash.NAME" for the encoding's,
+//   e.g. "refine_poses=false;sparsity_weight=1e-4"), NGP_SWEEP_SEED=N, NGP_SWEEP_UNOBSERVED=both,
+//   NGP_SWEEP_TRANSMITTANCE=T1,T2,... (depth-map surfaces scored, default 0.5; "none" for none),
+//   NGP_SWEEP_SET="name=value;name=value" (extraction parameters of every row, by their names in
+//   recon::extractionParameters(), range-checked), NGP_SWEEP_VARY="name=v1,v2;name2=v1" (one
+//   more row per value beside each density threshold, e.g. "roof_fill_density=3,5,10"),
+//   NGP_SWEEP_SAVE=DIR (the density grid and refined poses after training),
 //   NGP_SWEEP_FROM=DIR (score those instead of training), NGP_SWEEP_CONTROL=PAIRS (Table II on
 //   each row's ESDF: success, penetration, and how many runs found a guide; with
 //   NGP_SWEEP_CONTROL_RUNS=1 every failed run), NGP_SWEEP_WRITE=DIR (each row's ESDF and field)
@@ -21,9 +23,9 @@
 
 #include "bench_util.h"
 #include "ngpmpc/common/progress.h"
+#include "ngpmpc/recon/extraction.h"
+#include "ngpmpc/recon/reconstruct.h"
 #include "ngpmpc/robot/esdf_map.h"
-#include "ngpmpc/server/extraction.h"
-#include "ngpmpc/server/reconstruct.h"
 #include "ngpmpc/sim/control_eval.h"
 #include "ngpmpc/sim/ground_truth.h"
 #include "ngpmpc/sim/metrics.h"
@@ -42,25 +44,21 @@ int main(int argc, char** argv) {
   Progress::setEnabled(false);
   const sim::Scene scene = sim::loadScene(argv[1]);
   const ScanDataset dataset = readTransformsJson(argv[2]);
-  server::TrainingData data = server::loadTrainingData(argv[2], dataset);
+  recon::TrainingData data = recon::loadTrainingData(argv[2], dataset);
   const CameraIntrinsics camera = data.intrinsics;
-  server::TrainerConfig config;
+  recon::TrainerConfig config;
   if (argc > 3) config.iterations = std::atoi(argv[3]);
-  // NGP_SWEEP_NO_POSES=1 keeps the given poses, NGP_SWEEP_POSE_LR sets their learning rate;
-  // NGP_SWEEP_PLOTS=DIR writes an SDF slice per threshold.
-  if (const char* e = std::getenv("NGP_SWEEP_NO_POSES"); e && *e == '1')
-    config.refine_poses = false;
-  const char* plots = std::getenv("NGP_SWEEP_PLOTS");
-  if (const char* e = std::getenv("NGP_SWEEP_POSE_LR")) config.pose_learning_rate = std::atof(e);
-  if (const char* e = std::getenv("NGP_SWEEP_DISTORTION")) config.distortion_weight = std::atof(e);
-  if (const char* e = std::getenv("NGP_SWEEP_SPARSITY")) config.sparsity_weight = std::atof(e);
-  // NGP_SWEEP_BATCH: samples per training batch.
-  if (const char* e = std::getenv("NGP_SWEEP_BATCH")) config.samples_per_batch = std::atoi(e);
-  if (const char* e = std::getenv("NGP_SWEEP_SEED")) config.seed = std::strtoull(e, nullptr, 10);
-  if (const char* e = std::getenv("NGP_SWEEP_EXPOSURE_LR")) {
-    config.exposure_learning_rate = std::atof(e);
-    config.learn_exposure = config.exposure_learning_rate > 0;
+  // NGP_SWEEP_TRAIN="name=value;...": trainer parameters by their names in
+  // recon::trainerParameters() ("hash.NAME" for recon::hashEncodingParameters()), range-checked;
+  // NGP_SWEEP_SEED=N; NGP_SWEEP_PLOTS=DIR writes an SDF slice per threshold.
+  for (const auto& [name, values] : bench::parameterList(std::getenv("NGP_SWEEP_TRAIN"))) {
+    if (name.rfind("hash.", 0) == 0)
+      setParameter(recon::hashEncodingParameters(), config.hash, name.substr(5), values.at(0));
+    else
+      setParameter(recon::trainerParameters(), config, name, values.at(0));
   }
+  if (const char* e = std::getenv("NGP_SWEEP_SEED")) config.seed = std::strtoull(e, nullptr, 10);
+  const char* plots = std::getenv("NGP_SWEEP_PLOTS");
   std::vector<double> thresholds;
   for (int i = 4; i < argc; ++i) thresholds.push_back(std::atof(argv[i]));
   if (thresholds.empty()) thresholds = {10, 30, 100};
@@ -78,7 +76,7 @@ int main(int argc, char** argv) {
   if (const char* e = std::getenv("NGP_SWEEP_TRANSMITTANCE")) transmittances = numbers(e);
   const Eigen::AlignedBox3d ws(scene.workspace_min, scene.workspace_max);
   const GridSpec spec = sim::metricGrid(scene);
-  const server::ExtractionOptions defaults;
+  const recon::ExtractionOptions defaults;
   DenseGrid density;
   std::vector<Eigen::Isometry3d> poses;
   if (const char* from = std::getenv("NGP_SWEEP_FROM")) {
@@ -86,7 +84,7 @@ int main(int argc, char** argv) {
     std::printf("%s: density grid and poses from %s\n", scene.name.c_str(), from);
   } else {
     auto trainer =
-        server::makeCpuTrainer(config, std::move(data), server::SceneBox::aroundWorkspace(ws));
+        recon::makeCpuTrainer(config, std::move(data), recon::SceneBox::aroundWorkspace(ws));
     const double train_s = bench::seconds([&] {
       for (int i = 0; i < config.iterations; ++i) trainer->step();
     });
@@ -94,7 +92,7 @@ int main(int argc, char** argv) {
                 scene.name.c_str(), config.iterations, train_s, trainer->stats().psnr,
                 trainer->stats().mean_abs_log_exposure);
     poses = trainer->refinedPoses();
-    density = server::sampleDensity(*trainer, server::densityGridSpec(spec, ws, defaults));
+    density = recon::sampleDensity(*trainer, recon::densityGridSpec(spec, ws, defaults));
     if (const char* save = std::getenv("NGP_SWEEP_SAVE"))
       bench::saveField(save, density, dataset, poses);
   }
@@ -128,7 +126,7 @@ int main(int argc, char** argv) {
     for (size_t n = 0; n < poses.size(); n += 8) some.push_back(poses[n]);
     std::printf("| T | hits | p10 mm | p50 mm | p90 mm | objects p50 mm | table p50 mm |\n");
     for (double t : {0.9, 0.7, 0.5, 0.3, 0.1}) {
-      const server::DepthMaps maps = server::renderDepthMaps(density, camera, some, 0.25, t);
+      const recon::DepthMaps maps = recon::renderDepthMaps(density, camera, some, 0.25, t);
       std::vector<double> all, objects, table;
       int floaters[10] = {0};
       for (size_t v = 0; v < some.size(); ++v)
@@ -170,79 +168,29 @@ int main(int argc, char** argv) {
   // NGP_SWEEP_UNOBSERVED=both also scores every row with unobserved space free.
   const char* unobserved = std::getenv("NGP_SWEEP_UNOBSERVED");
   const bool both = unobserved && std::string(unobserved) == "both";
-  std::vector<server::ExtractionOptions> rows;
+  // Every row starts from the defaults with NGP_SWEEP_SET applied; NGP_SWEEP_VARY adds rows to
+  // each density row (parameter names and ranges: recon::extractionParameters()).
+  const auto table = recon::extractionParameters();
+  recon::ExtractionOptions base;
+  for (const auto& [name, values] : bench::parameterList(std::getenv("NGP_SWEEP_SET")))
+    setParameter(table, base, name, values.at(0));
+  const auto vary = bench::parameterList(std::getenv("NGP_SWEEP_VARY"));
+  std::vector<recon::ExtractionOptions> rows;
   for (double t : transmittances) {
-    server::ExtractionOptions eo;
-    eo.surface = server::SurfaceSource::kDepth;
+    recon::ExtractionOptions eo = base;
+    eo.surface = recon::SurfaceSource::kDepth;
     eo.surface_transmittance = t;
-    if (const char* e = std::getenv("NGP_SWEEP_DEPTH_SCALE")) eo.depth_map_scale = std::atof(e);
-    if (const char* e = std::getenv("NGP_SWEEP_CARVE_VIEWS")) eo.carve_views = std::atoi(e);
-    if (const char* e = std::getenv("NGP_SWEEP_BAND")) eo.density_band_m = std::atof(e);
-    if (const char* e = std::getenv("NGP_SWEEP_QUANTILE")) eo.fusion_quantile = std::atof(e);
-    if (const char* e = std::getenv("NGP_SWEEP_TRUNC")) eo.fusion_truncation_m = std::atof(e);
-    if (const char* e = std::getenv("NGP_SWEEP_BAND_THRESHOLD"))
-      eo.density_threshold = std::atof(e);
     rows.push_back(eo);
   }
   for (double thr : thresholds) {
-    server::ExtractionOptions eo;
-    eo.surface = server::SurfaceSource::kDensity;
+    recon::ExtractionOptions eo = base;
+    eo.surface = recon::SurfaceSource::kDensity;
     eo.density_threshold = thr;
     rows.push_back(eo);
-    // NGP_SWEEP_FLOATERS=MARGIN1,MARGIN2,...: the same threshold with floater carving (depth maps
-    // at NGP_SWEEP_FLOATER_T, default 0.5, NGP_SWEEP_CARVE_VIEWS cameras).
-    if (const char* e = std::getenv("NGP_SWEEP_FLOATERS")) {
-      for (double m : numbers(e)) {
-        server::ExtractionOptions f = eo;
-        f.carve_floaters = true;
-        f.floater_margin_m = m;
-        if (const char* t = std::getenv("NGP_SWEEP_FLOATER_T"))
-          f.surface_transmittance = std::atof(t);
-        if (const char* v = std::getenv("NGP_SWEEP_CARVE_VIEWS")) f.carve_views = std::atoi(v);
-        if (const char* d = std::getenv("NGP_SWEEP_DEPTH_SCALE")) f.depth_map_scale = std::atof(d);
-        rows.push_back(f);
-      }
-    }
-    // NGP_SWEEP_HAZE=P1,P2,...: the same threshold with haze (no density of P within
-    // NGP_SWEEP_HAZE_RADIUS, default ExtractionOptions::haze_radius_m) freed.
-    if (const char* e = std::getenv("NGP_SWEEP_HAZE"))
-      for (double p : numbers(e)) {
-        server::ExtractionOptions f = eo;
-        f.haze_peak_density = p;
-        if (const char* r = std::getenv("NGP_SWEEP_HAZE_RADIUS")) f.haze_radius_m = std::atof(r);
-        rows.push_back(f);
-      }
-    // NGP_SWEEP_TABLE=H1,H2,...: the same threshold with the table-only columns' layer of
-    // height H (m, 0: off) put on the fitted table plane (NGP_SWEEP_TABLE_PEAK: its density).
-    if (const char* e = std::getenv("NGP_SWEEP_TABLE"))
-      for (double h : numbers(e)) {
-        server::ExtractionOptions f = eo;
-        f.table_layer_m = h;
-        if (const char* d = std::getenv("NGP_SWEEP_TABLE_PEAK"))
-          f.table_layer_peak_density = std::atof(d);
-        rows.push_back(f);
-      }
-    // NGP_SWEEP_ROOF=D1,D2,...: the same threshold with the columns under solid roofs filled
-    // where their density reaches D (1/m; 0: off).
-    if (const char* e = std::getenv("NGP_SWEEP_ROOF"))
-      for (double d : numbers(e)) {
-        server::ExtractionOptions f = eo;
-        f.roof_fill_density = d;
-        rows.push_back(f);
-      }
-    // NGP_SWEEP_OFFSET=M1,M2,...: the same threshold with the ESDF's zero level M (m) inside the
-    // mesh.
-    if (const char* e = std::getenv("NGP_SWEEP_OFFSET"))
-      for (double m : numbers(e)) {
-        server::ExtractionOptions f = eo;
-        f.surface_offset_m = m;
-        rows.push_back(f);
-      }
-    // NGP_SWEEP_SPECKS=V1,V2,...: the same threshold with specks smaller than V (m^3) freed.
-    if (const char* e = std::getenv("NGP_SWEEP_SPECKS"))
-      for (double m : numbers(e)) {
-        server::ExtractionOptions f = eo;
-        f.min_component_m3 = m;
+    for (const auto& [name, values] : vary)
+      for (const std::string& value : values) {
+        recon::ExtractionOptions f = eo;
+        setParameter(table, f, name, value);
         rows.push_back(f);
       }
   }
@@ -250,45 +198,23 @@ int main(int argc, char** argv) {
     rows.push_back(rows[n]);
     rows.back().unobserved_free = true;
   }
-  for (const server::ExtractionOptions& eo : rows) {
-    const bool depth = eo.surface == server::SurfaceSource::kDepth;
+  for (const recon::ExtractionOptions& eo : rows) {
+    const bool depth = eo.surface == recon::SurfaceSource::kDepth;
     char name[96];
     std::snprintf(name, sizeof(name), depth ? "depth_T%.2f" : "density_%.0f",
                   depth ? eo.surface_transmittance : eo.density_threshold);
     std::string label = std::string(name) + (eo.unobserved_free ? "_free" : "");
-    if (eo.carve_floaters) {
-      char extra[96];
-      std::snprintf(extra, sizeof(extra), "_floaters_m%.0fmm_T%.2f_K%d", 1e3 * eo.floater_margin_m,
-                    eo.surface_transmittance, eo.carve_views);
-      label += extra;
+    // The parameters that differ from the base row, by name.
+    for (const auto& p : table) {
+      const std::string value = parameterText(p, eo);
+      if (value != parameterText(p, base) && std::string(p.name) != "surface" &&
+          std::string(p.name) != "unobserved" &&
+          !(std::string(p.name) == (depth ? "surface_transmittance" : "density_threshold")))
+        label += std::string("_") + p.name + "=" + value;
     }
-    if (eo.haze_peak_density > 0) {
-      char extra[64];
-      std::snprintf(extra, sizeof(extra), "_haze%.0f_r%.0fmm", eo.haze_peak_density,
-                    1e3 * eo.haze_radius_m);
-      label += extra;
-    }
-    if (eo.table_layer_m > 0) {
-      char extra[64];
-      std::snprintf(extra, sizeof(extra), "_table%.0fmm_p%.0f", 1e3 * eo.table_layer_m,
-                    eo.table_layer_peak_density);
-      label += extra;
-    }
-    if (eo.roof_fill_density > 0) {
-      char extra[32];
-      std::snprintf(extra, sizeof(extra), "_roof%.1f", eo.roof_fill_density);
-      label += extra;
-    }
-    if (eo.surface_offset_m != 0) {
-      char extra[32];
-      std::snprintf(extra, sizeof(extra), "_offset%.2fmm", 1e3 * eo.surface_offset_m);
-      label += extra;
-    }
-    if (eo.min_component_m3 > 0)
-      label += "_specks" + std::to_string(eo.min_component_m3 * 1e6).substr(0, 4) + "cm3";
-    server::ExtractionResult r;
+    recon::ExtractionResult r;
     const double s = bench::seconds(
-        [&] { r = server::extractFromDensity(density, camera, poses, spec, ws, eo); });
+        [&] { r = recon::extractFromDensity(density, camera, poses, spec, ws, eo); });
     const sim::EsdfMetrics m = sim::computeEsdfMetrics(truth, r.esdf);
     // Where the wrong signs are: false solid near the workspace's xy border (3 cm), false solid
     // within 1 cm above the table, other false solid, and false free (percent of all points).
@@ -351,7 +277,7 @@ int main(int argc, char** argv) {
     if (const char* e = std::getenv("NGP_SWEEP_CONTROL")) {
       sim::ControlEvalOptions co;
       co.pairs = std::atoi(e);
-      const robot::RobotModel model = robot::RobotModel::panda();
+      const model::RobotModel model = model::RobotModel::panda();
       const robot::EsdfMap map(r.esdf);
       const sim::ControlEvalResult c = sim::evaluateControl(gt, model, map, &map, co);
       int guided = 0, at_start = 0;

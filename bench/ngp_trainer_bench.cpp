@@ -14,8 +14,8 @@
 
 #include "bench_util.h"
 #include "ngpmpc/common/progress.h"
-#include "ngpmpc/server/reconstruct.h"
-#include "ngpmpc/server/trainer.h"
+#include "ngpmpc/recon/reconstruct.h"
+#include "ngpmpc/recon/trainer.h"
 #include "ngpmpc/sim/scan_render.h"
 
 using namespace ngpmpc;
@@ -25,9 +25,9 @@ namespace {
 // The MLP layer shape: 64 x 64 weights times 64 x 262144 activations, split over the cores.
 double gemmGflops() {
   const int n = 262144, block = 4096;
-  const server::MatrixXf w = server::MatrixXf::Random(64, 64);
-  const server::MatrixXf x = server::MatrixXf::Random(64, n);
-  server::MatrixXf y(64, n);
+  const recon::MatrixXf w = recon::MatrixXf::Random(64, 64);
+  const recon::MatrixXf x = recon::MatrixXf::Random(64, n);
+  recon::MatrixXf y(64, n);
   auto run = [&] {
     tbb::parallel_for(0, n / block, [&](int b) {
       y.middleCols(b * block, block).noalias() = w * x.middleCols(b * block, block);
@@ -72,18 +72,18 @@ int main(int argc, char** argv) {
     scan = (dir / "transforms.json").string();
   }
   const ScanDataset dataset = readTransformsJson(scan);
-  server::TrainingData data = server::loadTrainingData(scan, dataset);
-  const auto ws = server::datasetWorkspace(dataset);
+  recon::TrainingData data = recon::loadTrainingData(scan, dataset);
+  const auto ws = recon::datasetWorkspace(dataset);
   if (!ws) {
     std::fprintf(stderr, "%s: no ngpmpc.workspace\n", scan.c_str());
     return 1;
   }
-  server::TrainerConfig config;
+  recon::TrainerConfig config;
   config.iterations = warmup + steps;
   auto trainer =
-      server::makeCpuTrainer(config, std::move(data), server::SceneBox::aroundWorkspace(*ws));
+      recon::makeCpuTrainer(config, std::move(data), recon::SceneBox::aroundWorkspace(*ws));
   for (int i = 0; i < warmup; ++i) trainer->step();
-  const server::TrainingStats before = trainer->stats();
+  const recon::TrainingStats before = trainer->stats();
   double marched = 0, kept = 0;
   const double s = bench::seconds([&] {
     for (int i = 0; i < steps; ++i) {
@@ -99,7 +99,7 @@ int main(int argc, char** argv) {
       "training step: %.1f ms, %.0f k samples/s marched, %.0f k samples/s kept after "
       "compaction (forward + backward)\n",
       1e3 * s / steps, marched / s / 1e3, kept / s / 1e3);
-  const server::TrainingStats& a = trainer->stats();
+  const recon::TrainingStats& a = trainer->stats();
   std::printf(
       "per step (ms): occupancy %.1f, rays+march %.1f, encode %.1f, density MLP %.1f, "
       "compact+colour+composite %.1f, MLP backward %.1f, hash backward %.1f, adam+poses %.1f\n",

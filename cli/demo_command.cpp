@@ -241,7 +241,7 @@ Runner addDemoCommand(CLI::App& app) {
     {
       sim::ControlEvalOptions co;
       std::mt19937_64 rng(a->seed * 31 + 7);
-      const robot::RobotModel panda = robot::RobotModel::panda();
+      const model::RobotModel panda = model::RobotModel::panda();
       for (int g = 0; g < a->goals; ++g) {
         const auto pose = sim::drawAdmissiblePose(truth, panda, co, rng);
         if (!pose) break;
@@ -291,7 +291,7 @@ Runner addDemoCommand(CLI::App& app) {
     if (a->pairs > 0) {
       std::printf("== 5/6 Table II: %d reaches on the reconstructed ESDF (simulated Panda)\n",
                   a->pairs);
-      const robot::RobotModel panda = robot::RobotModel::panda();
+      const model::RobotModel panda = model::RobotModel::panda();
       const robot::EsdfMap map(esdf);
       const robot::EsdfMap reference(gt);
       sim::ControlEvalOptions co;

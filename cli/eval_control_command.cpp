@@ -44,9 +44,9 @@ Runner addEvalControlCommand(CLI::App& app) {
   return [a] {
     if (a->urdf.empty() != a->robot_config.empty())
       throw std::runtime_error("--urdf and --robot-config go together");
-    const robot::RobotModel model = a->urdf.empty()
-                                        ? robot::RobotModel::panda()
-                                        : robot::RobotModel::load(a->urdf, a->robot_config);
+    const model::RobotModel model = a->urdf.empty()
+                                        ? model::RobotModel::panda()
+                                        : model::RobotModel::load(a->urdf, a->robot_config);
     const sim::Scene scene = sim::loadScene(a->scene);
     const sim::GroundTruth truth(scene);
     const robot::EsdfMap map(readEsdf(a->esdf));

@@ -2,7 +2,7 @@
 #include <fstream>
 
 #include "commands.h"
-#include "ngpmpc/robot/sphere_fit.h"
+#include "ngpmpc/model/sphere_fit.h"
 #include "ngpmpc/sim/mesh_shape.h"
 
 namespace ngpmpc::cli {
@@ -22,13 +22,13 @@ Runner addFitSpheresCommand(CLI::App& app) {
   cmd->add_option("--out", a->out, "write the spheres block here (default: standard output)");
   return [a] {
     const auto capsules =
-        robot::readCapsules(a->capsules, [](const std::filesystem::path& p, double scale) {
+        model::readCapsules(a->capsules, [](const std::filesystem::path& p, double scale) {
           const sim::TriangleMesh m = sim::loadMeshFile(p, scale);
           std::vector<Eigen::Vector3d> v;
           for (const auto& x : m.vertices) v.push_back(x.cast<double>());
           return v;
         });
-    const std::string yaml = robot::sphereYaml(capsules, a->gap_m);
+    const std::string yaml = model::sphereYaml(capsules, a->gap_m);
     if (a->out.empty()) {
       std::fputs(yaml.c_str(), stdout);
     } else {

@@ -7,15 +7,18 @@ add_library(ngpmpc_bus STATIC
   src/mock_bus.cpp
   src/socketcan.cpp)
 target_include_directories(ngpmpc_bus PUBLIC include)
+target_link_libraries(ngpmpc_bus PUBLIC ngpmpc_common)
 ngpmpc_target_defaults(ngpmpc_bus)
+ngpmpc_layer(ngpmpc_bus bus)
 
 add_library(ngpmpc_bridge STATIC src/bridge.cpp src/joint_drive.cpp)
 target_include_directories(ngpmpc_bridge PUBLIC include)
-target_link_libraries(ngpmpc_bridge PUBLIC ngpmpc_bus Eigen3::Eigen)
+target_link_libraries(ngpmpc_bridge PUBLIC ngpmpc_bus ngpmpc_common Eigen3::Eigen)
 ngpmpc_target_defaults(ngpmpc_bridge)
+ngpmpc_layer(ngpmpc_bridge bridge)
 
 add_executable(ngpmpc-bridge app/bridge_main.cpp)
-target_link_libraries(ngpmpc-bridge PRIVATE ngpmpc_bridge ngpmpc_robot ngpmpc_common spdlog::spdlog
+target_link_libraries(ngpmpc-bridge PRIVATE ngpmpc_bridge ngpmpc_model ngpmpc_common spdlog::spdlog
                                             nlohmann_json::nlohmann_json)
 if(TARGET CLI11::CLI11)
   target_link_libraries(ngpmpc-bridge PRIVATE CLI11::CLI11)

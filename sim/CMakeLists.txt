@@ -17,9 +17,10 @@ add_library(ngpmpc_sim STATIC
   src/board_views.cpp)
 target_include_directories(ngpmpc_sim PUBLIC include)
 target_link_libraries(ngpmpc_sim
-  PUBLIC ngpmpc_common ngpmpc_robot ngpmpc_bridge Eigen3::Eigen nlohmann_json::nlohmann_json embree opencv_core
+  PUBLIC ngpmpc_common ngpmpc_model ngpmpc_robot ngpmpc_bridge Eigen3::Eigen nlohmann_json::nlohmann_json embree opencv_core
   PRIVATE TBB::tbb assimp::assimp opencv_imgproc opencv_imgcodecs)
 ngpmpc_target_defaults(ngpmpc_sim)
+ngpmpc_layer(ngpmpc_sim sim)
 
 if(NGPMPC_BUILD_TESTS)
   ngpmpc_add_test(NAME sim_test LABELS unit

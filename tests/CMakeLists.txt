@@ -36,9 +36,6 @@ if(NOT NGPMPC_SANITIZE)
   add_dependencies(kernel_guest_test ngpmpc-bridge)
 endif()
 
-# The scan planner on the bundled scenes (reachability, prior clearance, coverage).
-ngpmpc_add_test(NAME scan_plan_test LABELS unit SOURCES scan_plan_test.cpp LIBS ngpmpc_sim)
-
 # The reconstruction server over gRPC on loopback, ngpmpc-server as a separate process.
 set(probe_dir ${CMAKE_CURRENT_BINARY_DIR}/gen)
 add_custom_command(
@@ -110,11 +107,6 @@ if(NGPMPC_SANITIZE)
 else()
   target_compile_definitions(scan_test PRIVATE NGPMPC_HIL_PARTICLES=500)
 endif()
-
-# Hand-eye calibration from rendered ChArUco board views.
-ngpmpc_add_test(NAME hand_eye_test LABELS unit SOURCES hand_eye_test.cpp LIBS ngpmpc_sim)
-ngpmpc_add_test(NAME camera_sources_test LABELS unit SOURCES camera_sources_test.cpp
-  LIBS ngpmpc_sim opencv_imgproc)
 
 # The main job with small settings: processes started, summary printed, all stopped after.
 ngpmpc_add_test(NAME demo_test LABELS integration SERIAL TIMEOUT 1500 SOURCES demo_test.cpp

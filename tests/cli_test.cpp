@@ -157,7 +157,7 @@ TEST(Cli, EvalControlWritesTheTableTwoMetrics) {
 
 TEST(Cli, FitSpheresCoversTheBundledCapsules) {
   const Result r = run("fit-spheres " + std::string(NGPMPC_SOURCE_DIR) +
-                       "/robot_client/robots/panda/capsules.yaml --gap 0.008");
+                       "/model/robots/panda/capsules.yaml --gap 0.008");
   ASSERT_EQ(r.status, 0) << r.output;
   EXPECT_NE(r.output.find("spheres:"), std::string::npos);
   EXPECT_NE(r.output.find("panda_hand:"), std::string::npos);

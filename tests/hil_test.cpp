@@ -16,6 +16,7 @@
 #include "ngpmpc/bus/e2e.h"
 #include "ngpmpc/bus/joint_bus.h"
 #include "ngpmpc/bus/mock_bus.h"
+#include "ngpmpc/common/clock.h"
 #include "ngpmpc/common/esdf_vdb.h"
 #include "ngpmpc/robot/esdf_map.h"
 #include "ngpmpc/sim/control_eval.h"
@@ -49,9 +50,9 @@ class Listener {
     thread_ = std::thread([this] {
       bus::ReceivedFrame rx;
       while (running_) {
-        if (endpoint_->receive(&rx, bus::monotonicNs() + 5'000'000) == bus::ReceiveStatus::kFrame) {
+        if (endpoint_->receive(&rx, monotonicNs() + 5'000'000) == bus::ReceiveStatus::kFrame) {
           std::lock_guard<std::mutex> lock(mutex_);
-          frames_.push_back({bus::monotonicNs(), rx.frame});
+          frames_.push_back({monotonicNs(), rx.frame});
         }
       }
     });
@@ -79,8 +80,8 @@ class Listener {
   // Waits until `pred(latest state of every joint)` holds; returns the time, or -1.
   int64_t waitFor(const std::function<bool(const std::array<bus::JointStateMsg, 7>&)>& pred,
                   double timeout_s, int64_t since_ns = 0) const {
-    const int64_t end = bus::monotonicNs() + int64_t(timeout_s * 1e9);
-    while (bus::monotonicNs() < end) {
+    const int64_t end = monotonicNs() + int64_t(timeout_s * 1e9);
+    while (monotonicNs() < end) {
       std::array<bus::JointStateMsg, 7> latest{};
       std::array<bool, 7> seen{};
       for (const auto& [t, m] : states(since_ns)) {
@@ -129,7 +130,7 @@ class Hil : public ::testing::Test {
     scene_ =
         new sim::Scene(sim::loadScene(fs::path(NGPMPC_SOURCE_DIR) / "sim/scenes/tabletop-1.json"));
     truth_ = new sim::GroundTruth(*scene_);
-    model_ = new robot::RobotModel(robot::RobotModel::panda());
+    model_ = new model::RobotModel(model::RobotModel::panda());
     esdf_ = kOut / "tabletop-1.vdb";
     const std::string cmd = std::string(NGPMPC_CLI) + " --quiet gt-esdf " + NGPMPC_SOURCE_DIR +
                             "/sim/scenes/tabletop-1.json --out " + esdf_.string() +
@@ -231,7 +232,7 @@ class Hil : public ::testing::Test {
 
   static sim::Scene* scene_;
   static sim::GroundTruth* truth_;
-  static robot::RobotModel* model_;
+  static model::RobotModel* model_;
   static robot::EsdfMap* map_;
   static fs::path esdf_;
   static sim::AdmissiblePose *start_, *goal_;
@@ -244,7 +245,7 @@ class Hil : public ::testing::Test {
 
 sim::Scene* Hil::scene_ = nullptr;
 sim::GroundTruth* Hil::truth_ = nullptr;
-robot::RobotModel* Hil::model_ = nullptr;
+model::RobotModel* Hil::model_ = nullptr;
 robot::EsdfMap* Hil::map_ = nullptr;
 fs::path Hil::esdf_;
 sim::AdmissiblePose* Hil::start_ = nullptr;
@@ -277,7 +278,7 @@ TEST_F(Hil, ClientKilledDrivesRestWithinWatchdogPlusBrakingTime) {
   startBridge();
   startRobot();
   ASSERT_GE(listener_->waitFor(moving, 40), 0) << robot_->log();
-  const int64_t t_kill = bus::monotonicNs();
+  const int64_t t_kill = monotonicNs();
   robot_->signal(SIGKILL);
   // Braking time at maximum deceleration from the speeds at the kill.
   double braking_s = 0;
@@ -301,7 +302,7 @@ TEST_F(Hil, BridgeKilledClientDetectsWithin50msAndStopsCommanding) {
   startBridge();
   startRobot();
   ASSERT_GE(listener_->waitFor(moving, 40), 0) << robot_->log();
-  const int64_t t_kill = bus::monotonicNs();
+  const int64_t t_kill = monotonicNs();
   bridge_->signal(SIGKILL);
   ASSERT_EQ(bridge_->wait(5), 128 + SIGKILL);
   std::this_thread::sleep_for(std::chrono::milliseconds(300));
@@ -361,7 +362,7 @@ TEST_F(Hil, PartitionStopsAndHoldsThenMotionResumes) {
   startBridge();
   startRobot();
   ASSERT_GE(listener_->waitFor(moving, 40), 0) << robot_->log();
-  const int64_t t0 = bus::monotonicNs();
+  const int64_t t0 = monotonicNs();
   control_->partition(200);
   std::this_thread::sleep_for(std::chrono::milliseconds(200));
   // The first states after the partition: every drive holding (watchdog), disabled.
@@ -387,7 +388,7 @@ TEST_F(Hil, PartitionStopsAndHoldsThenMotionResumes) {
 TEST_F(Hil, RogueClientNeverMovesDrivesOutsideTheirLimits) {
   startBridge();
   bus::CanTransport& rogue = listener_->endpoint();
-  const robot::JointLimits& lim = model_->limits();
+  const model::JointLimits& lim = model_->limits();
   auto request = [&](bus::DriveRequest r, uint8_t counter) {
     bus::DriveControlMsg m;
     m.request.fill(r);
@@ -460,7 +461,7 @@ TEST_F(Hil, EmergencyStopStopsEveryDriveWithinOneStatePeriod) {
   ASSERT_GE(listener_->waitFor(moving, 40), 0) << robot_->log();
   can_frame f;
   ASSERT_TRUE(bus::encode(bus::EmergencyStopMsg{3, 1}, 0, &f));
-  const int64_t t_stop = bus::monotonicNs();
+  const int64_t t_stop = monotonicNs();
   ASSERT_TRUE(listener_->endpoint().send(f));
   const int64_t t_stopped = listener_->waitFor(
       [](const auto& s) {

@@ -17,9 +17,10 @@
 #include "ngpmpc/bus/e2e.h"
 #include "ngpmpc/bus/joint_bus.h"
 #include "ngpmpc/bus/socketcan.h"
+#include "ngpmpc/common/clock.h"
+#include "ngpmpc/model/robot_model.h"
 #include "ngpmpc/robot/camera/v4l2_camera.h"
 #include "ngpmpc/robot/joint_bus_master.h"
-#include "ngpmpc/robot/robot_model.h"
 #include "number_text.h"
 
 namespace ngpmpc {
@@ -29,7 +30,7 @@ using bus::DriveState;
 
 const char* kBus = "socketcan:vcan0";
 // The bundled Panda's limits: the bridge's default model (its files are in the guest image).
-robot::JointLimits limits() { return robot::RobotModel::panda().limits(); }
+model::JointLimits limits() { return model::RobotModel::panda().limits(); }
 const Eigen::VectorXd kReady =
     (Eigen::VectorXd(7) << 0, -0.785, 0, -2.356, 0, 1.571, 0.785).finished();
 
@@ -77,11 +78,10 @@ struct BusFixture : ::testing::Test {
     transport = bus::openTransport(kBus);
     master = std::make_unique<robot::JointBusMaster>(*transport, limits());
     master->start();
-    const int64_t end = bus::monotonicNs() + 20'000'000'000;
-    while (master->health(bus::monotonicNs()) == robot::BusHealth::kWaiting &&
-           bus::monotonicNs() < end)
+    const int64_t end = monotonicNs() + 20'000'000'000;
+    while (master->health(monotonicNs()) == robot::BusHealth::kWaiting && monotonicNs() < end)
       std::this_thread::sleep_for(std::chrono::milliseconds(10));
-    ASSERT_NE(master->health(bus::monotonicNs()), robot::BusHealth::kWaiting) << bridge->log();
+    ASSERT_NE(master->health(monotonicNs()), robot::BusHealth::kWaiting) << bridge->log();
   }
   void TearDown() override {
     master.reset();
@@ -99,8 +99,8 @@ struct BusFixture : ::testing::Test {
   }
   void enable() {
     master->sendRequest(bus::DriveRequest::kEnable);
-    const int64_t end = bus::monotonicNs() + 5'000'000'000;
-    while (!master->allIn(DriveState::kEnabled) && bus::monotonicNs() < end)
+    const int64_t end = monotonicNs() + 5'000'000'000;
+    while (!master->allIn(DriveState::kEnabled) && monotonicNs() < end)
       std::this_thread::sleep_for(std::chrono::milliseconds(5));
     ASSERT_TRUE(master->allIn(DriveState::kEnabled));
   }
@@ -158,14 +158,14 @@ TEST(SocketCan, ErrorFramesAreReceivedWhenOptedIn) {
   e.len = CAN_ERR_DLC;
   ASSERT_TRUE(raw.send(e));
   bus::ReceivedFrame rx;
-  ASSERT_EQ(transport->receive(&rx, bus::monotonicNs() + 2'000'000'000),
+  ASSERT_EQ(transport->receive(&rx, monotonicNs() + 2'000'000'000),
             bus::ReceiveStatus::kErrorFrame);
   EXPECT_EQ(transport->state(), bus::BusState::kBusOff);
   EXPECT_GT(rx.timestamp_ns, 0);
-  EXPECT_LE(std::abs(bus::monotonicNs() - rx.timestamp_ns), 1'000'000'000);
+  EXPECT_LE(std::abs(monotonicNs() - rx.timestamp_ns), 1'000'000'000);
   e.can_id = CAN_ERR_FLAG | CAN_ERR_RESTARTED;
   ASSERT_TRUE(raw.send(e));
-  ASSERT_EQ(transport->receive(&rx, bus::monotonicNs() + 2'000'000'000),
+  ASSERT_EQ(transport->receive(&rx, monotonicNs() + 2'000'000'000),
             bus::ReceiveStatus::kErrorFrame);
   EXPECT_EQ(transport->state(), bus::BusState::kErrorActive);
   // A data frame comes through as a frame, with the same identifier and bytes.
@@ -174,8 +174,7 @@ TEST(SocketCan, ErrorFramesAreReceivedWhenOptedIn) {
   d.len = 8;
   for (int i = 0; i < 8; ++i) d.data[i] = uint8_t(i * 17);
   ASSERT_TRUE(raw.send(d));
-  ASSERT_EQ(transport->receive(&rx, bus::monotonicNs() + 2'000'000'000),
-            bus::ReceiveStatus::kFrame);
+  ASSERT_EQ(transport->receive(&rx, monotonicNs() + 2'000'000'000), bus::ReceiveStatus::kFrame);
   EXPECT_EQ(rx.frame.can_id, 0x123u);
   EXPECT_EQ(std::memcmp(rx.frame.data, d.data, 8), 0);
 }
@@ -203,18 +202,18 @@ TEST_F(BusFixture, ClientKilledDrivesRestWithinWatchdogPlusBraking) {
   robot::JointBusMaster listen(*t, limits());
   listen.start();
   robot::JointBusStates s;
-  const int64_t end = bus::monotonicNs() + 20'000'000'000;
+  const int64_t end = monotonicNs() + 20'000'000'000;
   do {
     std::this_thread::sleep_for(std::chrono::milliseconds(5));
     listen.latest(&s);
-  } while (std::abs(s.qd[0]) < 0.3 && bus::monotonicNs() < end);
+  } while (std::abs(s.qd[0]) < 0.3 && monotonicNs() < end);
   ASSERT_GE(std::abs(s.qd[0]), 0.3);
   const double v = std::abs(s.qd[0]);
-  const int64_t t_kill = bus::monotonicNs();
+  const int64_t t_kill = monotonicNs();
   ::kill(child, SIGKILL);
   waitpid(child, nullptr, 0);
   int64_t t_rest = 0;
-  while (bus::monotonicNs() < t_kill + 3'000'000'000) {
+  while (monotonicNs() < t_kill + 3'000'000'000) {
     listen.latest(&s);
     bool rest = true;
     for (int j = 0; j < 7; ++j) rest = rest && s.holding[j] && std::abs(s.qd[j]) < 1e-3;
@@ -251,10 +250,10 @@ TEST_F(BusFixture, EmergencyStopStopsEveryDriveWithinOneStatePeriod) {
   RawSocket raw(false);
   can_frame f;
   ASSERT_TRUE(bus::encode(bus::EmergencyStopMsg{3, 9}, 0, &f));
-  const int64_t t_stop = bus::monotonicNs();
+  const int64_t t_stop = monotonicNs();
   ASSERT_TRUE(raw.send(f));
   int64_t t_stopped = 0;
-  while (bus::monotonicNs() < t_stop + 1'000'000'000) {
+  while (monotonicNs() < t_stop + 1'000'000'000) {
     master->latest(&s);
     bool stopped = true;
     for (int j = 0; j < 7; ++j)
@@ -303,7 +302,7 @@ void stream(robot::PixelFormat format) {
     ASSERT_EQ(f.rgb.cols, 640);
     ASSERT_EQ(f.rgb.rows, 480);
     ASSERT_EQ(f.rgb.type(), CV_8UC3);
-    EXPECT_LE(std::abs(f.timestamp_ns - bus::monotonicNs()), 2'000'000'000) << "frame " << i;
+    EXPECT_LE(std::abs(f.timestamp_ns - monotonicNs()), 2'000'000'000) << "frame " << i;
     if (i > 0) {
       EXPECT_GT(f.timestamp_ns, last_t);
       EXPECT_GT(f.sequence, last_seq);

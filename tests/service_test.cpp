@@ -1,5 +1,9 @@
 // The reconstruction server over real gRPC on loopback: ngpmpc-server runs as a separate
 // process (so that it can be killed with SIGKILL and restarted); this test is the client.
+//
+// Longer than the usual file, on purpose: every case shares one fixture (a server process, its
+// data folder, the scan upload helpers and the status checks), and the bad-input table, the
+// kill and restart cases, TLS and tokens read best beside each other against that one fixture.
 
 #include <gtest/gtest.h>
 #include <zlib.h>
@@ -557,7 +561,7 @@ TEST_F(ServiceTest, BadInputsGetTheirStatusAndChangeNothing) {
          rpb::Job out;
          return stub->StartReconstruction(&c, r, &out);
        },
-       grpc::StatusCode::INVALID_ARGUMENT, "options.iterations: 2000000 exceeds 1000000"},
+       grpc::StatusCode::INVALID_ARGUMENT, "options.iterations: 2000000 is outside [1, 1000000]"},
       {"unknown job",
        [&] {
          rpb::CancelJobRequest r;

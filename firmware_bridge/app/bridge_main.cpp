@@ -14,8 +14,8 @@
 #include "ngpmpc/bridge/bridge.h"
 #include "ngpmpc/bus/mock_bus.h"
 #include "ngpmpc/common/number_list.h"
-#include "ngpmpc/robot/periodic_loop.h"
-#include "ngpmpc/robot/robot_model.h"
+#include "ngpmpc/common/periodic_loop.h"
+#include "ngpmpc/model/robot_model.h"
 
 namespace {
 
@@ -79,9 +79,9 @@ int main(int argc, char** argv) {
   CLI11_PARSE(app, argc, argv);
   spdlog::set_pattern("%Y-%m-%dT%H:%M:%S.%e %l ngpmpc-bridge %v");
   try {
-    const ngpmpc::robot::RobotModel model = urdf.empty()
-                                                ? ngpmpc::robot::RobotModel::panda()
-                                                : ngpmpc::robot::RobotModel::load(urdf, config);
+    const ngpmpc::model::RobotModel model = urdf.empty()
+                                                ? ngpmpc::model::RobotModel::panda()
+                                                : ngpmpc::model::RobotModel::load(urdf, config);
     const auto& lim = model.limits();
     const std::vector<ngpmpc::bridge::DriveLimits> limits =
         ngpmpc::bridge::driveLimits(lim.lower, lim.upper, lim.velocity, lim.acceleration);
@@ -101,7 +101,7 @@ int main(int argc, char** argv) {
     spdlog::info("bus={} joints={} state_rate_hz={} watchdog_ms={} started", bus->name(),
                  bridge.joints(), o.state_rate_hz, o.watchdog_ms);
     if (rt_priority > 0) {
-      const std::string e = ngpmpc::robot::makeRealtime(rt_priority);
+      const std::string e = ngpmpc::makeRealtime(rt_priority);
       if (e.empty())
         spdlog::info("drive loop under SCHED_FIFO priority {}", rt_priority);
       else

@@ -1,4 +1,5 @@
 #include "ngpmpc/bridge/bridge.h"
+#include "ngpmpc/common/clock.h"
 
 #include <algorithm>
 #include <cmath>
@@ -265,7 +266,7 @@ void Bridge::publishHeartbeat(bus::NodeState state) {
 
 void Bridge::run(const std::atomic<bool>& stop) {
   const int64_t period = int64_t(1e9 / options_.cycle_hz);
-  int64_t next = bus::monotonicNs();
+  int64_t next = monotonicNs();
   bus::BusState bus_state = bus_.state();
   auto loop_until = [&](const std::function<bool()>& done) {
     while (!done()) {
@@ -292,7 +293,7 @@ void Bridge::run(const std::atomic<bool>& stop) {
           break;  // timeout: nothing more before the next cycle (or, when late, nothing queued)
         }
       }
-      const int64_t now = bus::monotonicNs();
+      const int64_t now = monotonicNs();
       cycle(now);
       if (now > next + 10 * period) next = now;  // fell far behind: do not try to catch up
     }
@@ -305,11 +306,11 @@ void Bridge::run(const std::atomic<bool>& stop) {
     if (joints_[j].state == DriveState::kEnabled)
       setState(j, DriveState::kDisabled, "bridge stopping");
   }
-  const int64_t give_up = bus::monotonicNs() + 2'000'000'000;
+  const int64_t give_up = monotonicNs() + 2'000'000'000;
   loop_until([&] {
     bool rest = true;
     for (const Joint& jt : joints_) rest = rest && jt.drive.atRest();
-    return rest || bus::monotonicNs() > give_up;
+    return rest || monotonicNs() > give_up;
   });
   publishStates();
   publishHeartbeat(bus::NodeState::kStopping);

@@ -34,19 +34,6 @@ BusState nextBusState(BusState current, const can_frame& f) {
   return current;
 }
 
-int64_t monotonicNs() {
-  timespec ts;
-  clock_gettime(CLOCK_MONOTONIC, &ts);
-  return int64_t(ts.tv_sec) * 1'000'000'000 + ts.tv_nsec;
-}
-
-int64_t realtimeToMonotonicNs(int64_t realtime_ns) {
-  timespec real;
-  clock_gettime(CLOCK_REALTIME, &real);
-  const int64_t now_real = int64_t(real.tv_sec) * 1'000'000'000 + real.tv_nsec;
-  return monotonicNs() - (now_real - realtime_ns);
-}
-
 std::unique_ptr<CanTransport> openTransport(const std::string& spec) {
   const size_t colon = spec.find(':');
   const std::string kind = spec.substr(0, colon);

@@ -1,4 +1,5 @@
 #include "ngpmpc/bus/mock_bus.h"
+#include "ngpmpc/common/clock.h"
 
 #include <fcntl.h>
 #include <linux/can/error.h>

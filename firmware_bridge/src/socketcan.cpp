@@ -1,4 +1,5 @@
 #include "ngpmpc/bus/socketcan.h"
+#include "ngpmpc/common/clock.h"
 
 #include <linux/can/error.h>
 #include <linux/can/raw.h>

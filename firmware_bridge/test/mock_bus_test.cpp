@@ -10,6 +10,7 @@
 #include <thread>
 
 #include "ngpmpc/bus/e2e.h"
+#include "ngpmpc/common/clock.h"
 
 namespace ngpmpc::bus {
 namespace {

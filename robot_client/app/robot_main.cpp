@@ -128,7 +128,7 @@ int main(int argc, char** argv) {
     o.safe_z_m = std::isfinite(safe_z) ? safe_z : map.topZ() + 0.12;
     o.guidance = !no_guidance;
     o.auto_recover = !no_recover;
-    const ngpmpc::robot::RobotModel model = ngpmpc::robot::RobotModel::panda();
+    const ngpmpc::model::RobotModel model = ngpmpc::model::RobotModel::panda();
     auto bus = ngpmpc::bus::openTransport(bus_spec);
     std::signal(SIGTERM, onSignal);
     std::signal(SIGINT, onSignal);

@@ -92,7 +92,7 @@ struct CameraSetup {
   double table_top = 0;
 };
 
-CameraSetup openCamera(const ScanArgs& a, const RobotModel& model,
+CameraSetup openCamera(const ScanArgs& a, const model::RobotModel& model,
                        std::function<Eigen::VectorXd()> joints) {
   CameraSetup s;
   const auto colon = a.camera.find(':');
@@ -154,7 +154,7 @@ struct ScanOutcome {
   nlohmann::json summary;
 };
 
-ScanOutcome scan(const ScanArgs& a, ReconstructionClient& client, const RobotModel& model,
+ScanOutcome scan(const ScanArgs& a, ReconstructionClient& client, const model::RobotModel& model,
                  std::unique_ptr<bus::CanTransport>& bus) {
   std::mutex q_mutex;
   Eigen::VectorXd q_now = Eigen::VectorXd::Zero(model.dof());
@@ -263,7 +263,7 @@ std::function<int()> addScanCommands(CLI::App& app) {
     if (!scan_cmd->parsed() && !run_cmd->parsed()) return -1;
     std::signal(SIGTERM, onSignal);
     std::signal(SIGINT, onSignal);
-    const RobotModel model = RobotModel::panda();
+    const model::RobotModel model = model::RobotModel::panda();
     ReconstructionClient client(a->server.resolve());
     client.waitUntilServing(a->retry_s);
     std::unique_ptr<bus::CanTransport> bus;

@@ -1,4 +1,5 @@
 #include "ngpmpc/robot/bus_reach.h"
+#include "ngpmpc/common/clock.h"
 
 #include <algorithm>
 #include <array>
@@ -102,9 +103,10 @@ std::string BusReachOptions::validate() const {
   return {};
 }
 
-BusReachResult runBusReach(bus::CanTransport& bus, const RobotModel& model, const EsdfMap& map,
-                           const MppiOptions& mppi_in, const Eigen::Isometry3d& T_goal,
-                           const BusReachOptions& o, const std::atomic<bool>& stop,
+BusReachResult runBusReach(bus::CanTransport& bus, const model::RobotModel& model,
+                           const EsdfMap& map, const MppiOptions& mppi_in,
+                           const Eigen::Isometry3d& T_goal, const BusReachOptions& o,
+                           const std::atomic<bool>& stop,
                            const std::function<void(const BusReachEvent&)>& on_event) {
   if (std::string e = o.validate(); !e.empty()) throw std::invalid_argument("reach: " + e);
   BusReachResult result;
@@ -122,16 +124,16 @@ BusReachResult runBusReach(bus::CanTransport& bus, const RobotModel& model, cons
   JointBusMasterOptions mo;
   mo.stale_ms = o.stale_ms;
   JointBusMaster master(bus, model.limits(), mo,
-                        [&](const std::string& line) { event(bus::monotonicNs(), line); });
+                        [&](const std::string& line) { event(monotonicNs(), line); });
   master.start();
-  const int64_t t_start = bus::monotonicNs();
+  const int64_t t_start = monotonicNs();
   const int64_t startup_deadline = t_start + int64_t(o.startup_timeout_s * 1e9);
   auto wait = [&](const std::function<bool()>& done) {
-    while (!done() && bus::monotonicNs() < startup_deadline && !stop.load())
+    while (!done() && monotonicNs() < startup_deadline && !stop.load())
       std::this_thread::sleep_for(std::chrono::milliseconds(2));
     return done();
   };
-  if (!wait([&] { return master.health(bus::monotonicNs()) != BusHealth::kWaiting; }))
+  if (!wait([&] { return master.health(monotonicNs()) != BusHealth::kWaiting; }))
     throw std::runtime_error("no state from every drive on " + bus.name() + " within " +
                              std::to_string(o.startup_timeout_s) + " s: is ngpmpc-bridge running?");
   // Plan while the drives still hold (planning can take longer than their watchdog).
@@ -143,7 +145,7 @@ BusReachResult runBusReach(bus::CanTransport& bus, const RobotModel& model, cons
   ReachController reach(model, map, mppi);
   reach.plan(q, T_goal, o.safe_z_m, o.guidance, o.seed);
   result.guided = reach.guided();
-  event(bus::monotonicNs(),
+  event(monotonicNs(),
         std::string("planned: ") +
             (reach.guided()
                  ? std::string("guided through lift, travel and descend")
@@ -154,21 +156,20 @@ BusReachResult runBusReach(bus::CanTransport& bus, const RobotModel& model, cons
   if (anyIn(st, DriveState::kFault) || anyIn(st, DriveState::kEmergencyStop))
     master.sendRequest(DriveRequest::kFaultReset);
   master.sendRequest(DriveRequest::kEnable);
-  int64_t last_enable = bus::monotonicNs();
+  int64_t last_enable = monotonicNs();
   if (!wait([&] {
-        if (bus::monotonicNs() - last_enable > 200'000'000) {
+        if (monotonicNs() - last_enable > 200'000'000) {
           master.sendRequest(DriveRequest::kEnable);
-          last_enable = bus::monotonicNs();
+          last_enable = monotonicNs();
         }
         return master.allIn(DriveState::kEnabled);
       }))
     throw std::runtime_error("the drives on " + bus.name() + " did not enable within " +
                              std::to_string(o.startup_timeout_s) + " s");
-  event(bus::monotonicNs(), "drives enabled: moving");
+  event(monotonicNs(), "drives enabled: moving");
   if (o.rt_priority > 0)
-    event(bus::monotonicNs(), rt_error.empty()
-                                  ? "control and receive threads under SCHED_FIFO"
-                                  : "not real-time (" + rt_error + "); running anyway");
+    event(monotonicNs(), rt_error.empty() ? "control and receive threads under SCHED_FIFO"
+                                          : "not real-time (" + rt_error + "); running anyway");
 
   // The control loop, on its own thread.
   enum class Mode { kRunning, kStopped, kEnabling } mode = Mode::kRunning;
@@ -188,7 +189,7 @@ BusReachResult runBusReach(bus::CanTransport& bus, const RobotModel& model, cons
         last_heartbeat = now;
       }
       if (stop.load() || now > t_end) return false;
-      const BusHealth h = master.health(bus::monotonicNs());
+      const BusHealth h = master.health(monotonicNs());
       master.latest(&st);
       switch (mode) {
         case Mode::kRunning: {
@@ -208,12 +209,12 @@ BusReachResult runBusReach(bus::CanTransport& bus, const RobotModel& model, cons
           // Each state is up to one state period old: carry it forward to now.
           q = st.q;
           qd = st.qd;
-          const int64_t t_now = bus::monotonicNs();
+          const int64_t t_now = monotonicNs();
           for (int j = 0; j < bus::kJoints; ++j)
             q[j] += qd[j] * std::clamp(double(t_now - st.received_ns[j]) * 1e-9, 0.0, 0.02);
           if (reach.step(q, qd, &cmd) != ControlStatus::kOk) ++result.hold_steps;
           // The link may have been lost while the controller computed: look again first.
-          if (master.health(bus::monotonicNs()) != BusHealth::kOk) return true;
+          if (master.health(monotonicNs()) != BusHealth::kOk) return true;
           if (!master.sendCommand(cmd.q, cmd.qd)) {
             ++result.refused_commands;
             ring.push(now, Code::kRefused);
@@ -275,10 +276,10 @@ BusReachResult runBusReach(bus::CanTransport& bus, const RobotModel& model, cons
     result.stop_reason = stop.load() ? "stopped by signal" : "timeout before all steps were done";
   // Done: the drives brake to rest and hold.
   master.sendRequest(DriveRequest::kDisable);
-  const int64_t settle = bus::monotonicNs() + 1'000'000'000;
-  while (bus::monotonicNs() < settle) {
+  const int64_t settle = monotonicNs() + 1'000'000'000;
+  while (monotonicNs() < settle) {
     master.latest(&st);
-    bool rest = master.health(bus::monotonicNs()) != BusHealth::kStale;
+    bool rest = master.health(monotonicNs()) != BusHealth::kStale;
     for (int j = 0; j < bus::kJoints; ++j)
       rest = rest && st.holding[j] && std::abs(st.qd[j]) < 1e-3;
     if (rest) break;

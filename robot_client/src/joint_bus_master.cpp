@@ -1,4 +1,5 @@
 #include "ngpmpc/robot/joint_bus_master.h"
+#include "ngpmpc/common/clock.h"
 
 #include <chrono>
 #include <cmath>
@@ -26,7 +27,7 @@ const char* toString(BusHealth h) {
   return "?";
 }
 
-JointBusMaster::JointBusMaster(bus::CanTransport& bus, const JointLimits& limits,
+JointBusMaster::JointBusMaster(bus::CanTransport& bus, const model::JointLimits& limits,
                                const JointBusMasterOptions& options,
                                std::function<void(const std::string&)> log)
     : bus_(bus), limits_(limits), options_(options), log_(std::move(log)) {
@@ -55,7 +56,7 @@ void JointBusMaster::receiveLoop() {
   const int64_t stale_ns = int64_t(options_.stale_ms * 1e6);
   while (running_.load()) {
     // Wake at the latest when the oldest state would go stale, so that the loss is seen at once.
-    int64_t deadline = bus::monotonicNs() + 10'000'000;
+    int64_t deadline = monotonicNs() + 10'000'000;
     {
       std::lock_guard<std::mutex> lock(mutex_);
       bool all = true;
@@ -68,7 +69,7 @@ void JointBusMaster::receiveLoop() {
     }
     bus::ReceivedFrame rx;
     const bus::ReceiveStatus s = bus_.receive(&rx, deadline);
-    const int64_t now = bus::monotonicNs();
+    const int64_t now = monotonicNs();
     if (s == bus::ReceiveStatus::kFailed) {  // the interface is down: do not spin
       if (!failed_reported_ && log_) log_("bus " + bus_.name() + ": receive failed");
       failed_reported_ = true;

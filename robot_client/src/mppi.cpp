@@ -50,7 +50,8 @@ std::string MppiOptions::validate() const {
   return e.str();
 }
 
-MppiController::MppiController(const RobotModel& model, const EsdfMap& map, const MppiOptions& o)
+MppiController::MppiController(const model::RobotModel& model, const EsdfMap& map,
+                               const MppiOptions& o)
     : model_(model), map_(map), options_(o), n_(model.dof()) {
   if (const std::string err = o.validate(); !err.empty())
     throw std::invalid_argument("MPPI: " + err);
@@ -114,7 +115,7 @@ double MppiController::collisionCost(const std::vector<Eigen::Isometry3d>& poses
   const double skip_above = map_.topZ() + buffer + 0.05;
   double cost = 0;
   for (const int s : model_.environmentSpheres()) {
-    const CollisionSphere& sphere = spheres[s];
+    const model::CollisionSphere& sphere = spheres[s];
     const Eigen::Vector3d c = poses[sphere.link] * sphere.centre_link;
     if (c.z() - sphere.radius_m > skip_above) continue;  // far above the map nothing is near
     const double clearance = map_.distance(c) - sphere.radius_m;
@@ -145,7 +146,7 @@ double MppiController::collisionCost(const std::vector<Eigen::Isometry3d>& poses
 double MppiController::rollout(int k, const Eigen::VectorXd& q0, const Eigen::VectorXd& qd0,
                                int slot) {
   Scratch& s = scratch_[slot];
-  const JointLimits& lim = model_.limits();
+  const model::JointLimits& lim = model_.limits();
   const int H = options_.horizon;
   const double dt = options_.dt_s;
   s.q = q0;
@@ -199,7 +200,7 @@ double MppiController::rollout(int k, const Eigen::VectorXd& q0, const Eigen::Ve
 
 void MppiController::brake(const Eigen::VectorXd& q, const Eigen::VectorXd& qd,
                            JointCommand* c) const {
-  const JointLimits& lim = model_.limits();
+  const model::JointLimits& lim = model_.limits();
   const double dt = options_.dt_s;
   for (int j = 0; j < n_; ++j) {
     const double v = std::isfinite(qd[j]) ? qd[j] : 0.0;
@@ -218,7 +219,7 @@ double MppiController::penetration(const Eigen::VectorXd& q) {
 double MppiController::penetrationOf(const std::vector<Eigen::Isometry3d>& poses) const {
   double total = 0;
   for (const int i : model_.environmentSpheres()) {
-    const CollisionSphere& s = model_.spheres()[i];
+    const model::CollisionSphere& s = model_.spheres()[i];
     total += std::max(0.0, s.radius_m - map_.distance(poses[s.link] * s.centre_link));
   }
   return total;
@@ -293,7 +294,7 @@ ControlStatus MppiController::step(const Eigen::VectorXd& q, const Eigen::Vector
   last_best_cost_ = best;
 
   // The command: the first action of the updated mean, within every limit.
-  const JointLimits& lim = model_.limits();
+  const model::JointLimits& lim = model_.limits();
   const double dt = options_.dt_s;
   for (int j = 0; j < n_; ++j) {
     const double a = std::clamp(mean_(0, j), -lim.acceleration[j], lim.acceleration[j]);

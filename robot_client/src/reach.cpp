@@ -3,7 +3,7 @@
 #include <cstdio>
 #include <limits>
 
-#include "ngpmpc/robot/ik.h"
+#include "ngpmpc/model/ik.h"
 
 namespace ngpmpc::robot {
 
@@ -30,7 +30,7 @@ constexpr double kEscapeTolerance = 0.002;  // clearance given up while leaving 
 constexpr int kMaxSkipped = 4;              // intermediate waypoints passed over in one path
 }  // namespace
 
-JointPathGuide::JointPathGuide(const RobotModel& model, const Eigen::VectorXd& q_start,
+JointPathGuide::JointPathGuide(const model::RobotModel& model, const Eigen::VectorXd& q_start,
                                const std::vector<Eigen::Isometry3d>& waypoints,
                                const std::function<double(const Eigen::VectorXd&)>& clearance,
                                double buffer_m, uint64_t seed)
@@ -79,14 +79,15 @@ JointPathGuide::JointPathGuide(const RobotModel& model, const Eigen::VectorXd& q
     double found_len = std::numeric_limits<double>::infinity();
     double best_clearance = -std::numeric_limits<double>::infinity();
     for (int attempt = 0; attempt < 8; ++attempt) {
-      IkOptions ik;
+      model::IkOptions ik;
       ik.seed = seed + 7919 * w + attempt;
       ik.restarts = attempt == 0 ? 0 : 4;
-      const auto q = solveIk(model, dense[w], nodes.back(), ik, [&](const Eigen::VectorXd& c) {
-        const double at = clearance(c);
-        best_clearance = std::max(best_clearance, at);
-        return at >= floor && walk(nodes.back(), c, floor).has_value();
-      });
+      const auto q =
+          model::solveIk(model, dense[w], nodes.back(), ik, [&](const Eigen::VectorXd& c) {
+            const double at = clearance(c);
+            best_clearance = std::max(best_clearance, at);
+            return at >= floor && walk(nodes.back(), c, floor).has_value();
+          });
       if (!q) continue;
       const double len = (*q - nodes.back()).cwiseAbs().maxCoeff();
       if (len < found_len) {

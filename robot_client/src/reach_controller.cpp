@@ -2,7 +2,7 @@
 
 namespace ngpmpc::robot {
 
-ReachController::ReachController(const RobotModel& model, const EsdfMap& map,
+ReachController::ReachController(const model::RobotModel& model, const EsdfMap& map,
                                  const MppiOptions& options)
     : model_(model), controller_(model, map, options) {}
 

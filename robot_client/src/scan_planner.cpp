@@ -5,7 +5,7 @@
 #include <limits>
 #include <stdexcept>
 
-#include "ngpmpc/robot/ik.h"
+#include "ngpmpc/model/ik.h"
 
 namespace ngpmpc::robot {
 
@@ -54,7 +54,7 @@ std::string ScanPlanOptions::validate() const {
   return {};
 }
 
-double priorClearance(const RobotModel& model, const Eigen::AlignedBox3d& workspace,
+double priorClearance(const model::RobotModel& model, const Eigen::AlignedBox3d& workspace,
                       double table_top_z, const Eigen::VectorXd& q) {
   std::vector<Eigen::Isometry3d> poses;
   std::vector<Eigen::Vector3d> centres;
@@ -99,7 +99,7 @@ double scanCoverage(const std::vector<ScanView>& views, const Eigen::AlignedBox3
   return double(covered) / double(int64_t(nx) * ny * nz);
 }
 
-ScanPlan planScan(const RobotModel& model, const Eigen::AlignedBox3d& ws, double table_top_z,
+ScanPlan planScan(const model::RobotModel& model, const Eigen::AlignedBox3d& ws, double table_top_z,
                   const Eigen::VectorXd& q_start, const ScanPlanOptions& o) {
   if (std::string e = o.validate(); !e.empty()) throw std::invalid_argument("scan plan: " + e);
   if (ws.isEmpty() || !(ws.sizes().array() > 0).all())
@@ -121,10 +121,10 @@ ScanPlan planScan(const RobotModel& model, const Eigen::AlignedBox3d& ws, double
           T_cam.linear() *
           Eigen::AngleAxisd(roll * M_PI / 180, Eigen::Vector3d::UnitZ()).toRotationMatrix();
       const Eigen::Isometry3d T_tcp = T_cam * T_camera_tcp;
-      IkOptions ik;
+      model::IkOptions ik;
       ik.seed = ik_seed++;
       ik.restarts = 6;
-      const auto q = solveIk(model, T_tcp, q_start, ik, [&](const Eigen::VectorXd& c) {
+      const auto q = model::solveIk(model, T_tcp, q_start, ik, [&](const Eigen::VectorXd& c) {
         return priorClearance(model, ws, table_top_z, c) >= o.buffer_m;
       });
       if (q) {

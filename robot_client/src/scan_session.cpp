@@ -14,7 +14,7 @@ namespace ngpmpc::robot {
 
 using Clock = std::chrono::steady_clock;
 
-Eigen::VectorXd readJointPositions(bus::CanTransport& bus, const RobotModel& model,
+Eigen::VectorXd readJointPositions(bus::CanTransport& bus, const model::RobotModel& model,
                                    double timeout_s) {
   JointBusMaster master(bus, model.limits());
   master.start();
@@ -56,7 +56,7 @@ DenseGrid priorEsdf(const Eigen::AlignedBox3d& ws, double table_top_z, double vo
   return grid;
 }
 
-ScanSessionResult runScanSession(bus::CanTransport& bus, const RobotModel& model,
+ScanSessionResult runScanSession(bus::CanTransport& bus, const model::RobotModel& model,
                                  CameraSource& camera,
                                  const std::function<void(const Eigen::VectorXd&)>& arm_at,
                                  ReconstructionClient& client, const std::string& scan_id,

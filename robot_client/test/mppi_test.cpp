@@ -5,9 +5,9 @@
 #include <fstream>
 #include <random>
 
+#include "ngpmpc/model/sphere_fit.h"
 #include "ngpmpc/robot/mppi.h"
 #include "ngpmpc/robot/reach.h"
-#include "ngpmpc/robot/sphere_fit.h"
 
 namespace ngpmpc::robot {
 namespace {
@@ -47,7 +47,7 @@ struct Trace {
 };
 
 // Ideal drives: the arm is where it was commanded.
-Trace run(const RobotModel& model, MppiController& c, Eigen::VectorXd q, int steps) {
+Trace run(const model::RobotModel& model, MppiController& c, Eigen::VectorXd q, int steps) {
   Trace r{q, Eigen::VectorXd::Zero(model.dof()), {}, 1e9};
   JointCommand cmd{Eigen::VectorXd(model.dof()), Eigen::VectorXd(model.dof())};
   for (int s = 0; s < steps; ++s) {
@@ -66,7 +66,7 @@ Trace run(const RobotModel& model, MppiController& c, Eigen::VectorXd q, int ste
 }
 
 TEST(Mppi, ReachesAGoalAroundAnObstacleWithinLimits) {
-  const RobotModel panda = RobotModel::panda();
+  const model::RobotModel panda = model::RobotModel::panda();
   const EsdfMap map(boxWorld(
       Eigen::AlignedBox3d(Eigen::Vector3d(0.45, -0.05, 0.0), Eigen::Vector3d(0.55, 0.05, 0.12))));
   MppiController c(panda, map, fast());
@@ -80,7 +80,7 @@ TEST(Mppi, ReachesAGoalAroundAnObstacleWithinLimits) {
 }
 
 TEST(Mppi, DeterministicWithASeed) {
-  const RobotModel panda = RobotModel::panda();
+  const model::RobotModel panda = model::RobotModel::panda();
   const EsdfMap map(boxWorld(
       Eigen::AlignedBox3d(Eigen::Vector3d(0.45, -0.05, 0.0), Eigen::Vector3d(0.55, 0.05, 0.12))));
   Eigen::VectorXd q_goal(7);
@@ -93,7 +93,7 @@ TEST(Mppi, DeterministicWithASeed) {
 }
 
 TEST(Mppi, NanFilledMapHolds) {
-  const RobotModel panda = RobotModel::panda();
+  const model::RobotModel panda = model::RobotModel::panda();
   DenseGrid g =
       boxWorld(Eigen::AlignedBox3d(Eigen::Vector3d(0.4, -0.1, 0), Eigen::Vector3d(0.5, 0.1, 0.1)));
   for (float& v : g.values()) v = std::numeric_limits<float>::quiet_NaN();
@@ -112,7 +112,7 @@ TEST(Mppi, NanFilledMapHolds) {
 }
 
 TEST(Mppi, GoalOutOfReachStaysWithinLimits) {
-  const RobotModel panda = RobotModel::panda();
+  const model::RobotModel panda = model::RobotModel::panda();
   const EsdfMap map(
       boxWorld(Eigen::AlignedBox3d(Eigen::Vector3d(0.6, 0.3, 0), Eigen::Vector3d(0.7, 0.4, 0.1))));
   MppiController c(panda, map, fast());
@@ -124,7 +124,7 @@ TEST(Mppi, GoalOutOfReachStaysWithinLimits) {
 }
 
 TEST(Mppi, GoalInsideAnObstacleStopsOutsideIt) {
-  const RobotModel panda = RobotModel::panda();
+  const model::RobotModel panda = model::RobotModel::panda();
   const Eigen::AlignedBox3d box(Eigen::Vector3d(0.45, -0.08, 0), Eigen::Vector3d(0.61, 0.08, 0.2));
   const EsdfMap map(boxWorld(box));
   MppiController c(panda, map, fast());
@@ -136,7 +136,7 @@ TEST(Mppi, GoalInsideAnObstacleStopsOutsideIt) {
 }
 
 TEST(Mppi, StartInCollisionNeverGoesDeeper) {
-  const RobotModel panda = RobotModel::panda();
+  const model::RobotModel panda = model::RobotModel::panda();
   // The box swallows the hand at the ready configuration.
   const Eigen::Vector3d hand = panda.tipPose(ready()).translation();
   const Eigen::AlignedBox3d box(hand - Eigen::Vector3d(0.05, 0.05, 0.05),
@@ -173,8 +173,9 @@ TEST(Mppi, AThreeJointRobotWithFittedSpheresReachesAGoal) {
   std::filesystem::create_directories(dir);
   std::ofstream(dir / "three.yaml")
       << "tip_link: tool\nacceleration_limits: [6, 6, 6]\njerk_limits: [60, 60, 60]\n"
-      << sphereYaml(readCapsules(data / "three_joint_capsules.yaml", {}), 0.005);
-  const RobotModel arm = RobotModel::load(data / "three_joint.urdf", dir / "three.yaml");
+      << model::sphereYaml(model::readCapsules(data / "three_joint_capsules.yaml", {}), 0.005);
+  const model::RobotModel arm =
+      model::RobotModel::load(data / "three_joint.urdf", dir / "three.yaml");
   const EsdfMap map(
       boxWorld(Eigen::AlignedBox3d(Eigen::Vector3d(0.6, 0.3, 0), Eigen::Vector3d(0.7, 0.4, 0.05))));
   MppiController c(arm, map, fast());
@@ -186,7 +187,7 @@ TEST(Mppi, AThreeJointRobotWithFittedSpheresReachesAGoal) {
 }
 
 TEST(Mppi, RejectsBadOptions) {
-  const RobotModel panda = RobotModel::panda();
+  const model::RobotModel panda = model::RobotModel::panda();
   const EsdfMap map;
   MppiOptions o;
   o.particles = 2;
@@ -203,7 +204,7 @@ namespace ngpmpc::robot {
 namespace {
 
 TEST(JointPathGuide, PathKeepsTheClearanceAndEndsAtTheGoal) {
-  const RobotModel panda = RobotModel::panda();
+  const model::RobotModel panda = model::RobotModel::panda();
   const Eigen::AlignedBox3d box(Eigen::Vector3d(0.45, -0.1, 0.0), Eigen::Vector3d(0.55, 0.1, 0.2));
   const EsdfMap map(boxWorld(box));
   MppiController c(panda, map, fast());
@@ -230,7 +231,7 @@ TEST(JointPathGuide, PathKeepsTheClearanceAndEndsAtTheGoal) {
 // path may start inside the buffer, but never gets closer than the best clearance so far less
 // 2 mm, until it is clear by the buffer.
 TEST(JointPathGuide, StartInsideTheBufferOnlyMovesAway) {
-  const RobotModel panda = RobotModel::panda();
+  const model::RobotModel panda = model::RobotModel::panda();
   const Eigen::AlignedBox3d box(Eigen::Vector3d(0.45, -0.1, 0.0), Eigen::Vector3d(0.55, 0.1, 0.2));
   const EsdfMap map(boxWorld(box));
   MppiController c(panda, map, fast());
@@ -262,12 +263,12 @@ TEST(JointPathGuide, StartInsideTheBufferOnlyMovesAway) {
 // configurations the difference is between 0 (the map limits) and the offset (the body limits),
 // and both cases occur.
 TEST(Mppi, SelfOffsetMovesOnlyTheArmsOwnGaps) {
-  const RobotModel panda = RobotModel::panda();
+  const model::RobotModel panda = model::RobotModel::panda();
   const Eigen::AlignedBox3d box(Eigen::Vector3d(0.45, -0.1, 0.0), Eigen::Vector3d(0.55, 0.1, 0.2));
   const EsdfMap map(boxWorld(box));
   MppiController c(panda, map, fast());
   std::mt19937_64 rng(3);
-  const JointLimits& lim = panda.limits();
+  const model::JointLimits& lim = panda.limits();
   int by_map = 0, by_body = 0;
   for (int n = 0; n < 400; ++n) {
     Eigen::VectorXd q(7);
@@ -284,7 +285,7 @@ TEST(Mppi, SelfOffsetMovesOnlyTheArmsOwnGaps) {
 }
 
 TEST(JointPathGuide, FailureNamesTheWaypoint) {
-  const RobotModel panda = RobotModel::panda();
+  const model::RobotModel panda = model::RobotModel::panda();
   const Eigen::AlignedBox3d box(Eigen::Vector3d(0.45, -0.1, 0.0), Eigen::Vector3d(0.55, 0.1, 0.2));
   const EsdfMap map(boxWorld(box));
   MppiController c(panda, map, fast());

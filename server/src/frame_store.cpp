@@ -13,6 +13,7 @@
 #include <set>
 
 #include "ngpmpc/common/transforms_json.h"
+#include "ngpmpc/server/sqlite_db.h"
 
 namespace ngpmpc::server {
 
@@ -33,80 +34,6 @@ int64_t nowUnixMs() {
 
 [[noreturn]] void internal(const std::string& what) { throw ServiceError(Code::kInternal, what); }
 
-// One prepared statement; binds by position from 1, steps, resets on destruction.
-class Stmt {
- public:
-  Stmt(sqlite3* db, const char* sql) : db_(db) {
-    if (sqlite3_prepare_v2(db, sql, -1, &s_, nullptr) != SQLITE_OK)
-      internal(std::string("metadata: prepare failed: ") + sqlite3_errmsg(db));
-  }
-  ~Stmt() { sqlite3_finalize(s_); }
-  Stmt(const Stmt&) = delete;
-  Stmt& operator=(const Stmt&) = delete;
-  Stmt& bind(int i, int64_t v) {
-    check(sqlite3_bind_int64(s_, i, v));
-    return *this;
-  }
-  Stmt& bind(int i, std::string_view v) {
-    check(sqlite3_bind_text(s_, i, v.data(), int(v.size()), SQLITE_TRANSIENT));
-    return *this;
-  }
-  Stmt& blob(int i, const std::string& v) {
-    check(sqlite3_bind_blob(s_, i, v.data(), int(v.size()), SQLITE_TRANSIENT));
-    return *this;
-  }
-  /// True while there is a row.
-  bool step() {
-    const int rc = sqlite3_step(s_);
-    if (rc == SQLITE_ROW) return true;
-    if (rc == SQLITE_DONE) return false;
-    internal(std::string("metadata: ") + sqlite3_errmsg(db_));
-  }
-  void run() { step(); }
-  int64_t integer(int col) const { return sqlite3_column_int64(s_, col); }
-  std::string text(int col) const {
-    const auto* p = reinterpret_cast<const char*>(sqlite3_column_text(s_, col));
-    return p ? std::string(p, size_t(sqlite3_column_bytes(s_, col))) : std::string();
-  }
-  std::string bytes(int col) const {
-    const auto* p = static_cast<const char*>(sqlite3_column_blob(s_, col));
-    return p ? std::string(p, size_t(sqlite3_column_bytes(s_, col))) : std::string();
-  }
-
- private:
-  void check(int rc) {
-    if (rc != SQLITE_OK) internal(std::string("metadata: bind failed: ") + sqlite3_errmsg(db_));
-  }
-  sqlite3* db_;
-  sqlite3_stmt* s_ = nullptr;
-};
-
-void exec(sqlite3* db, const char* sql) {
-  char* error = nullptr;
-  if (sqlite3_exec(db, sql, nullptr, nullptr, &error) != SQLITE_OK) {
-    const std::string message = error ? error : "unknown";
-    sqlite3_free(error);
-    internal(std::string("metadata: ") + message + " in: " + sql);
-  }
-}
-
-// BEGIN IMMEDIATE .. COMMIT, rolled back when the scope is left by an exception.
-class Transaction {
- public:
-  explicit Transaction(sqlite3* db) : db_(db) { exec(db_, "BEGIN IMMEDIATE"); }
-  ~Transaction() {
-    if (!committed_) sqlite3_exec(db_, "ROLLBACK", nullptr, nullptr, nullptr);
-  }
-  void commit() {
-    exec(db_, "COMMIT");
-    committed_ = true;
-  }
-
- private:
-  sqlite3* db_;
-  bool committed_ = false;
-};
-
 template <typename Message>
 std::string serialized(const Message& m) {
   std::string s;
@@ -120,59 +47,9 @@ Message parsed(const std::string& bytes) {
   return m;
 }
 
-void writeAll(int fd, std::string_view bytes, const fs::path& path) {
-  size_t at = 0;
-  while (at < bytes.size()) {
-    const ssize_t n = ::write(fd, bytes.data() + at, bytes.size() - at);
-    if (n < 0 && errno == EINTR) continue;
-    if (n <= 0) internal("store: write " + path.string() + ": " + std::strerror(errno));
-    at += size_t(n);
-  }
-}
-
-std::string readAll(const fs::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) internal("store: cannot read " + path.string());
-  return std::string(std::istreambuf_iterator<char>(in), {});
-}
-
 const char* extensionOf(pb::ImageEncoding e) { return e == pb::JPEG ? ".jpg" : ".png"; }
 
-std::atomic<uint64_t> g_temp_counter{0};
-
 }  // namespace
-
-void syncDirectory(const fs::path& dir) {
-  const int fd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-  if (fd < 0) internal("store: open " + dir.string() + ": " + std::strerror(errno));
-  const int rc = ::fsync(fd);
-  const int err = errno;
-  ::close(fd);
-  if (rc != 0) internal("store: fsync " + dir.string() + ": " + std::strerror(err));
-}
-
-void writeFileDurably(const fs::path& path, std::string_view bytes) {
-  const fs::path temp =
-      path.parent_path() / (".tmp-" + std::to_string(::getpid()) + "-" +
-                            std::to_string(g_temp_counter++) + "-" + path.filename().string());
-  const int fd = ::open(temp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-  if (fd < 0) internal("store: create " + temp.string() + ": " + std::strerror(errno));
-  try {
-    writeAll(fd, bytes, temp);
-    if (::fsync(fd) != 0) internal("store: fsync " + temp.string() + ": " + std::strerror(errno));
-  } catch (...) {
-    ::close(fd);
-    ::unlink(temp.c_str());
-    throw;
-  }
-  ::close(fd);
-  if (::rename(temp.c_str(), path.c_str()) != 0) {
-    const int err = errno;
-    ::unlink(temp.c_str());
-    internal("store: rename to " + path.string() + ": " + std::strerror(err));
-  }
-  syncDirectory(path.parent_path());
-}
 
 FrameStore::FrameStore(const fs::path& data_dir, const FrameLimits& limits)
     : dir_(data_dir), limits_(limits) {

@@ -5,6 +5,7 @@
 
 #include <spdlog/spdlog.h>
 #include <cmath>
+#include <cstdio>
 
 namespace ngpmpc::server {
 
@@ -70,8 +71,8 @@ JobScheduler::JobScheduler(FrameStore& store, const SchedulerOptions& options)
 
 JobScheduler::~JobScheduler() { shutdown(0); }
 
-ReconstructOptions JobScheduler::resolve(const pb::JobOptions& o) const {
-  ReconstructOptions r = options_.defaults;
+recon::ReconstructOptions JobScheduler::resolve(const pb::JobOptions& o) const {
+  recon::ReconstructOptions r = options_.defaults;
   if (o.iterations()) r.trainer.iterations = int(o.iterations());
   if (o.samples_per_batch()) r.trainer.samples_per_batch = int(o.samples_per_batch());
   r.esdf_voxel_m = o.esdf_voxel_m();
@@ -89,19 +90,31 @@ ReconstructOptions JobScheduler::resolve(const pb::JobOptions& o) const {
 
 pb::Job JobScheduler::submit(const std::string& scan_id, const pb::JobOptions& o) {
   if (stopping_) throw ServiceError(Code::kUnavailable, "server: shutting down; submit later");
-  if (o.iterations() > 1000000)
-    invalid("options.iterations: " + std::to_string(o.iterations()) + " exceeds 1000000");
-  if (o.samples_per_batch() && (o.samples_per_batch() < 4096 || o.samples_per_batch() > (1u << 22)))
-    invalid("options.samples_per_batch: must be 0 or in [4096, 4194304]");
   auto range = [](const char* name, double v, double lo, double hi) {
-    if (!std::isfinite(v) || (v != 0 && (v < lo || v > hi)))
-      invalid(std::string("options.") + name + ": must be 0 or in [" + std::to_string(lo) + ", " +
-              std::to_string(hi) + "]");
+    if (std::isfinite(v) && (v == 0 || (v >= lo && v <= hi))) return;
+    char text[160];
+    std::snprintf(text, sizeof(text),
+                  "options.%s: %.10g is outside [%.10g, %.10g] (0: the "
+                  "server's default)",
+                  name, v, lo, hi);
+    invalid(text);
   };
+  // The trainer's own ranges (recon::trainerParameters()), 0 meaning the server default.
+  for (const auto& [name, value] :
+       {std::pair<const char*, double>{"iterations", double(o.iterations())},
+        {"samples_per_batch", double(o.samples_per_batch())}}) {
+    const auto* p = findParameter(recon::trainerParameters(), name);
+    range(name, value, p->lo, p->hi);
+  }
   range("esdf_voxel_m", o.esdf_voxel_m(), 0.0005, 0.5);
   range("esdf_padding_m", o.esdf_padding_m(), 0.0, 1.0);
-  range("mesh_voxel_m", o.mesh_voxel_m(), 0.0005, 0.05);
-  range("density_threshold", o.density_threshold(), 1e-3, 1e7);
+  // The extraction's own ranges (recon::extractionParameters()), 0 meaning the server default.
+  for (const auto& [name, value] :
+       {std::pair<const char*, double>{"mesh_voxel_m", o.mesh_voxel_m()},
+        {"density_threshold", o.density_threshold()}}) {
+    const auto* p = findParameter(recon::extractionParameters(), name);
+    range(name, value, p->lo, p->hi);
+  }
   if (o.esdf_padding_m() > 0 && o.esdf_voxel_m() == 0)
     invalid("options.esdf_padding_m: needs options.esdf_voxel_m");
   if (o.holdout_every() < -1 || o.holdout_every() > 1000)
@@ -123,7 +136,7 @@ pb::Job JobScheduler::submit(const std::string& scan_id, const pb::JobOptions& o
                              " values, the limit is " + std::to_string(options_.max_esdf_values));
   }
   pb::JobOptions resolved_options = o;
-  const ReconstructOptions resolved = resolve(o);
+  const recon::ReconstructOptions resolved = resolve(o);
   if (const std::string e = resolved.trainer.validate(); !e.empty()) invalid("options: " + e);
   resolved_options.set_iterations(uint32_t(resolved.trainer.iterations));
 
@@ -258,13 +271,13 @@ void JobScheduler::run(const std::string& job_id) {
     changed();
   };
   try {
-    const ReconstructOptions options = resolve(job.options());
+    const recon::ReconstructOptions options = resolve(job.options());
     std::error_code ec;
     fs::remove_all(result.parent_path(), ec);
     fs::create_directories(partial);
     const fs::path dataset = store_.writeDataset(job.scan_id());
     const int total = options.trainer.iterations;
-    const StepCallback on_step = [&](const TrainingStats& s) {
+    const recon::StepCallback on_step = [&](const recon::TrainingStats& s) {
       if (live->cancel) throw Cancelled{};
       if (interrupt_) throw Interrupted{};
       std::lock_guard lock(mutex_);
@@ -291,7 +304,7 @@ void JobScheduler::run(const std::string& job_id) {
       live->train_start = Clock::now();
       changed();
     }
-    const nlohmann::json report = reconstruct(dataset, options, partial, on_step);
+    const nlohmann::json report = recon::reconstruct(dataset, options, partial, on_step);
     syncTree(partial);
     fs::rename(partial, result);
     syncDirectory(result.parent_path());

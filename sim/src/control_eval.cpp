@@ -7,7 +7,7 @@
 #include <cmath>
 
 #include "ngpmpc/common/progress.h"
-#include "ngpmpc/robot/ik.h"
+#include "ngpmpc/model/ik.h"
 #include "ngpmpc/robot/reach_controller.h"
 #include "ngpmpc/sim/simulated_arm.h"
 
@@ -16,14 +16,14 @@ namespace {
 
 // A comfortable configuration above the table, turned towards the target, that seeds IK first:
 // it leads to the natural elbow-up, wrist-down branch rather than a contorted one at the limits.
-Eigen::VectorXd readySeed(const robot::RobotModel& model, const Eigen::Vector3d& target) {
+Eigen::VectorXd readySeed(const model::RobotModel& model, const Eigen::Vector3d& target) {
   Eigen::VectorXd q = 0.5 * (model.limits().lower + model.limits().upper);
   if (model.dof() == 7) q << 0.0, 0.3, 0.0, -2.2, 0.0, 2.5, 0.785;
   q[0] = std::atan2(target.y(), target.x());
   return model.clampToLimits(q);
 }
 
-double minClearance(const GroundTruth& truth, const robot::RobotModel& model,
+double minClearance(const GroundTruth& truth, const model::RobotModel& model,
                     const Eigen::VectorXd& q, double* penetration = nullptr) {
   std::vector<Eigen::Isometry3d> poses;
   std::vector<Eigen::Vector3d> centres;
@@ -43,7 +43,7 @@ double minClearance(const GroundTruth& truth, const robot::RobotModel& model,
 }  // namespace
 
 std::optional<AdmissiblePose> drawAdmissiblePose(const GroundTruth& truth,
-                                                 const robot::RobotModel& model,
+                                                 const model::RobotModel& model,
                                                  const ControlEvalOptions& o,
                                                  std::mt19937_64& rng) {
   const Scene& s = truth.scene();
@@ -55,9 +55,9 @@ std::optional<AdmissiblePose> drawAdmissiblePose(const GroundTruth& truth,
     const double yaw = uyaw(rng);
     const Eigen::Isometry3d T =
         robot::gripperDownPose(Eigen::Vector3d(ux(rng), uy(rng), s.table.top_z + o.height_m), yaw);
-    robot::IkOptions ik;
+    model::IkOptions ik;
     ik.seed = rng();
-    const auto q = robot::solveIk(
+    const auto q = model::solveIk(
         model, T, readySeed(model, T.translation()), ik,
         [&](const Eigen::VectorXd& c) { return minClearance(truth, model, c) >= o.buffer_m; });
     if (q) return AdmissiblePose{T, *q};
@@ -65,7 +65,7 @@ std::optional<AdmissiblePose> drawAdmissiblePose(const GroundTruth& truth,
   return std::nullopt;
 }
 
-RunResult runReach(const GroundTruth& truth, const robot::RobotModel& model,
+RunResult runReach(const GroundTruth& truth, const model::RobotModel& model,
                    const robot::EsdfMap& map, const AdmissiblePose& start,
                    const AdmissiblePose& goal, const ControlEvalOptions& o) {
   RunResult r;
@@ -97,7 +97,7 @@ RunResult runReach(const GroundTruth& truth, const robot::RobotModel& model,
   return r;
 }
 
-ControlEvalResult evaluateControl(const GroundTruth& truth, const robot::RobotModel& model,
+ControlEvalResult evaluateControl(const GroundTruth& truth, const model::RobotModel& model,
                                   const robot::EsdfMap& map, const robot::EsdfMap* reference,
                                   const ControlEvalOptions& o, Progress* progress) {
   const auto t0 = std::chrono::steady_clock::now();

@@ -4,26 +4,6 @@
 
 namespace ngpmpc::sim {
 
-void TriangleMesh::append(const TriangleMesh& other) {
-  const int offset = int(vertices.size());
-  vertices.insert(vertices.end(), other.vertices.begin(), other.vertices.end());
-  for (const Eigen::Vector3i& t : other.triangles) triangles.push_back(t.array() + offset);
-}
-
-void TriangleMesh::addTriangle(const Eigen::Vector3f& a, const Eigen::Vector3f& b,
-                               const Eigen::Vector3f& c) {
-  // Skip degenerate triangles (two corners on the axis of revolution). The test is relative,
-  // since fused multiply-adds leave a tiny non-zero cross product of two equal edges.
-  if (a == b || b == c || a == c) return;
-  const float ab2 = (b - a).squaredNorm(), ac2 = (c - a).squaredNorm();
-  if ((b - a).cross(c - a).squaredNorm() <= 1e-10f * ab2 * ac2) return;
-  const int n = int(vertices.size());
-  vertices.push_back(a);
-  vertices.push_back(b);
-  vertices.push_back(c);
-  triangles.emplace_back(n, n + 1, n + 2);
-}
-
 ProfileElement ProfileElement::segment(const Eigen::Vector2d& a, const Eigen::Vector2d& b,
                                        bool base) {
   ProfileElement e;

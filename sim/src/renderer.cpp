@@ -105,20 +105,8 @@ RayHit Renderer::castWithGeom(const Vector3d& origin, const Vector3d& direction,
   const Vector3d d = direction.normalized();
   RTCIntersectContext context;
   rtcInitIntersectContext(&context);
-  RTCRayHit rh;
-  rh.ray.org_x = float(origin.x());
-  rh.ray.org_y = float(origin.y());
-  rh.ray.org_z = float(origin.z());
-  rh.ray.dir_x = float(d.x());
-  rh.ray.dir_y = float(d.y());
-  rh.ray.dir_z = float(d.z());
-  rh.ray.tnear = 0.f;
-  rh.ray.tfar = std::numeric_limits<float>::infinity();
-  rh.ray.mask = 0xFFFFFFFF;
-  rh.ray.flags = 0;
-  rh.ray.time = 0.f;
-  rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
-  rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+  RTCRayHit rh =
+      embreeRay(origin.cast<float>(), d.cast<float>(), 0.f, std::numeric_limits<float>::infinity());
   rtcIntersect1(scene_, &context, &rh);
   RayHit hit;
   *geom = rh.hit.geomID;
@@ -147,19 +135,10 @@ Vector3d Renderer::shade(const RayHit& hit, unsigned geom) const {
   if (direct > 0 && options_.shadows) {
     RTCIntersectContext context;
     rtcInitIntersectContext(&context);
-    RTCRay ray;
     const Vector3d o = hit.point + 2e-5 * hit.normal;
-    ray.org_x = float(o.x());
-    ray.org_y = float(o.y());
-    ray.org_z = float(o.z());
-    ray.dir_x = float(light_dir_.x());
-    ray.dir_y = float(light_dir_.y());
-    ray.dir_z = float(light_dir_.z());
-    ray.tnear = 1e-5f;
-    ray.tfar = std::numeric_limits<float>::infinity();
-    ray.mask = 0xFFFFFFFF;
-    ray.flags = 0;
-    ray.time = 0.f;
+    RTCRay ray = embreeRay(o.cast<float>(), light_dir_.cast<float>(), 1e-5f,
+                           std::numeric_limits<float>::infinity())
+                     .ray;
     rtcOccluded1(scene_, &context, &ray);
     if (ray.tfar < 0) direct = 0;  // occluded
   }

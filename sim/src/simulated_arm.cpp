@@ -4,9 +4,9 @@
 
 namespace ngpmpc::sim {
 
-SimulatedArm::SimulatedArm(const robot::RobotModel& model, const Eigen::VectorXd& q0, double bw)
+SimulatedArm::SimulatedArm(const model::RobotModel& model, const Eigen::VectorXd& q0, double bw)
     : q_(model.clampToLimits(q0)), qd_(Eigen::VectorXd::Zero(model.dof())) {
-  const robot::JointLimits& lim = model.limits();
+  const model::JointLimits& lim = model.limits();
   const std::vector<bridge::DriveLimits> limits =
       bridge::driveLimits(lim.lower, lim.upper, lim.velocity, lim.acceleration);
   for (int j = 0; j < model.dof(); ++j) {

@@ -2,13 +2,12 @@
 
 #include <opencv2/imgproc.hpp>
 
-#include "ngpmpc/bus/can_transport.h"
-
+#include "ngpmpc/common/clock.h"
 #include "ngpmpc/sim/scan_render.h"
 
 namespace ngpmpc::sim {
 
-SimulatedWristCamera::SimulatedWristCamera(const Scene& scene, const robot::RobotModel& model,
+SimulatedWristCamera::SimulatedWristCamera(const Scene& scene, const model::RobotModel& model,
                                            std::function<Eigen::VectorXd()> joint_positions,
                                            const WristCameraOptions& options)
     : model_(model), joint_positions_(std::move(joint_positions)), options_(options) {
@@ -31,7 +30,7 @@ bool SimulatedWristCamera::grab(robot::CameraFrame* frame, int /*timeout_ms*/) {
   const cv::Mat bgr =
       linearToSrgb8(options_.sensor_effects ? sensorEffects(view.rgb, seed) : view.rgb);
   cv::cvtColor(bgr, frame->rgb, cv::COLOR_BGR2RGB);
-  frame->timestamp_ns = bus::monotonicNs();
+  frame->timestamp_ns = monotonicNs();
   frame->sequence = sequence_++;
   return true;
 }

@@ -17,7 +17,7 @@ robot::EsdfMap groundTruthMap(const GroundTruth& gt) {
 
 TEST(ControlEval, AdmissiblePosesPointDownAtTheHeightWithClearance) {
   const GroundTruth gt(loadScene(test::bundledScene(2)));
-  const robot::RobotModel panda = robot::RobotModel::panda();
+  const model::RobotModel panda = model::RobotModel::panda();
   ControlEvalOptions o;
   std::mt19937_64 rng(4);
   for (int n = 0; n < 5; ++n) {
@@ -39,7 +39,7 @@ TEST(ControlEval, AdmissiblePosesPointDownAtTheHeightWithClearance) {
 
 TEST(ControlEval, GroundTruthRunsReachWithoutTouching) {
   const GroundTruth gt(loadScene(test::bundledScene(3)));
-  const robot::RobotModel panda = robot::RobotModel::panda();
+  const model::RobotModel panda = model::RobotModel::panda();
   const robot::EsdfMap map = groundTruthMap(gt);
   ControlEvalOptions o;
   o.pairs = 2;
@@ -63,7 +63,7 @@ TEST(ControlEval, AMapThatHidesAnObstacleIsCaughtByTheGroundTruth) {
   const GroundTruth gt(test::sceneWith(
       R"([{"shape": {"type": "box", "size": [0.08, 0.5, 0.2]}, "position": [0.5, 0.0, 0.0]}])"));
   const GroundTruth empty(test::sceneWith("[]"));
-  const robot::RobotModel panda = robot::RobotModel::panda();
+  const model::RobotModel panda = model::RobotModel::panda();
   const robot::EsdfMap blind = groundTruthMap(empty);
   ControlEvalOptions o;
   o.mppi.particles = 200;

@@ -40,7 +40,7 @@ bridge=$work/build/firmware_bridge/ngpmpc-bridge
 image=$work/initramfs.cpio.gz
 stamp=$work/initramfs.stamp
 key=$( (sha256sum "$guest_test" "$bridge" "$here/guest_init.sh" "$0" /usr/sbin/ip \
-        "$source"/robot_client/robots/*/*; echo "$kver") | sha256sum | cut -d' ' -f1)
+        "$source"/model/robots/*/*; echo "$kver") | sha256sum | cut -d' ' -f1)
 if [ ! -f "$image" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$key" ]; then
   echo "kernel tests: building the guest image for kernel $kver"
   root=$work/root
@@ -76,8 +76,8 @@ if [ ! -f "$image" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$key" ]; then
   copy_with_libs "$bridge" "$root/ngpmpc/ngpmpc-bridge"
   cp "$root/ngpmpc/lib/ld-linux-x86-64.so.2" "$root/lib64/ld-linux-x86-64.so.2"
   # The bundled robot (the bridge reads the Panda's limits from it), where the build expects it.
-  mkdir -p "$root$source/robot_client"
-  cp -r "$source/robot_client/robots" "$root$source/robot_client/"
+  mkdir -p "$root$source/model"
+  cp -r "$source/model/robots" "$root$source/model/"
   (cd "$root" && find . | cpio -o -H newc --quiet | gzip -1) > "$image.tmp"
   mv "$image.tmp" "$image"
   echo "$key" > "$stamp"

@@ -4,7 +4,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
-#include "ngpmpc/bus/can_transport.h"
+#include "ngpmpc/common/clock.h"
 
 namespace ngpmpc::robot {
 
@@ -37,7 +37,7 @@ bool PlaybackCamera::grab(CameraFrame* frame, int /*timeout_ms*/) {
   const std::string ext = image.extension().string();
   jpeg_ = ext == ".jpg" || ext == ".jpeg" || ext == ".JPG" || ext == ".JPEG";
   pose_ = f.T_base_camera;
-  frame->timestamp_ns = bus::monotonicNs();
+  frame->timestamp_ns = monotonicNs();
   frame->sequence = next_++;
   return true;
 }

@@ -13,7 +13,7 @@
 #include <opencv2/imgproc.hpp>
 #include <stdexcept>
 
-#include "ngpmpc/bus/can_transport.h"
+#include "ngpmpc/common/clock.h"
 
 namespace ngpmpc::robot {
 namespace {
@@ -205,7 +205,7 @@ bool V4l2Camera::grab(CameraFrame* frame, int timeout_ms) {
   }
   int64_t t = int64_t(b.timestamp.tv_sec) * 1'000'000'000 + int64_t(b.timestamp.tv_usec) * 1000;
   if ((b.flags & V4L2_BUF_FLAG_TIMESTAMP_MASK) != V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC)
-    t = t == 0 ? bus::monotonicNs() : bus::realtimeToMonotonicNs(t);
+    t = t == 0 ? monotonicNs() : realtimeToMonotonicNs(t);
   frame->timestamp_ns = t;
   frame->sequence = b.sequence;
   if (xioctl(fd_, VIDIOC_QBUF, &b) < 0)

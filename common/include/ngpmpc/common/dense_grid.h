@@ -3,6 +3,7 @@
 // ESDF, and the form every ESDF is converted to before it is queried.
 
 #include <Eigen/Core>
+#include <algorithm>
 #include <cstdint>
 #include <filesystem>
 #include <limits>
@@ -71,5 +72,21 @@ class DenseGrid {
 void writeDenseGrid(const std::filesystem::path& path, const DenseGrid& grid);
 /// Throws std::runtime_error naming the file and the field on a malformed file.
 DenseGrid readDenseGrid(const std::filesystem::path& path);
+
+/// The single-precision, unchecked form of DenseGrid::sample for hot loops: trilinear
+/// interpolation of `v` (dims `n`, z fastest) at the index coordinate (x, y, z), which the
+/// caller keeps within [0, n - 1] on each axis (n >= 2).
+inline float trilinearAtIndex(const float* v, const Eigen::Vector3i& n, float x, float y, float z) {
+  const int i = std::min(int(x), n.x() - 2), j = std::min(int(y), n.y() - 2),
+            k = std::min(int(z), n.z() - 2);
+  const float fx = x - float(i), fy = y - float(j), fz = z - float(k);
+  const int64_t sy = n.z(), sx = int64_t(n.y()) * n.z();
+  const float* c = v + i * sx + j * sy + k;
+  const float c00 = c[0] + fz * (c[1] - c[0]), c01 = c[sy] + fz * (c[sy + 1] - c[sy]);
+  const float c10 = c[sx] + fz * (c[sx + 1] - c[sx]),
+              c11 = c[sx + sy] + fz * (c[sx + sy + 1] - c[sx + sy]);
+  const float c0 = c00 + fy * (c01 - c00), c1 = c10 + fy * (c11 - c10);
+  return c0 + fx * (c1 - c0);
+}
 
 }  // namespace ngpmpc

@@ -53,9 +53,4 @@ class CanTransport {
 /// spec and the reason (unknown kind, bad name, interface missing, no CAN in the kernel).
 std::unique_ptr<CanTransport> openTransport(const std::string& spec);
 
-/// CLOCK_MONOTONIC now, in nanoseconds.
-int64_t monotonicNs();
-/// A CLOCK_REALTIME time (kernel timestamps of sockets and cameras) on CLOCK_MONOTONIC.
-int64_t realtimeToMonotonicNs(int64_t realtime_ns);
-
 }  // namespace ngpmpc::bus

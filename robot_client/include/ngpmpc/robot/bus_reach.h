@@ -16,8 +16,8 @@
 #include <string>
 #include <vector>
 
+#include "ngpmpc/common/periodic_loop.h"
 #include "ngpmpc/robot/joint_bus_master.h"
-#include "ngpmpc/robot/periodic_loop.h"
 #include "ngpmpc/robot/reach_controller.h"
 
 namespace ngpmpc::robot {
@@ -58,9 +58,10 @@ struct BusReachResult {
 /// Runs one reach to `T_base_goal` on `bus` with the controller on `map`. `stop` ends it early
 /// (SIGTERM). `on_event` is called from the calling thread for every event as it happens.
 /// Throws std::runtime_error when the drives do not answer at start (no states, no enable).
-BusReachResult runBusReach(bus::CanTransport& bus, const RobotModel& model, const EsdfMap& map,
-                           const MppiOptions& mppi, const Eigen::Isometry3d& T_base_goal,
-                           const BusReachOptions& options, const std::atomic<bool>& stop,
+BusReachResult runBusReach(bus::CanTransport& bus, const model::RobotModel& model,
+                           const EsdfMap& map, const MppiOptions& mppi,
+                           const Eigen::Isometry3d& T_base_goal, const BusReachOptions& options,
+                           const std::atomic<bool>& stop,
                            const std::function<void(const BusReachEvent&)>& on_event = {});
 
 }  // namespace ngpmpc::robot

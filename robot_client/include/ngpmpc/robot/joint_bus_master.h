@@ -18,7 +18,7 @@
 #include "ngpmpc/bus/can_transport.h"
 #include "ngpmpc/bus/e2e.h"
 #include "ngpmpc/bus/joint_bus.h"
-#include "ngpmpc/robot/robot_model.h"
+#include "ngpmpc/model/robot_model.h"
 
 namespace ngpmpc::robot {
 
@@ -57,7 +57,7 @@ struct JointBusMasterCounters {
 class JointBusMaster {
  public:
   /// `log`: one line per event, called from the receive thread (may be empty).
-  JointBusMaster(bus::CanTransport& bus, const JointLimits& limits,
+  JointBusMaster(bus::CanTransport& bus, const model::JointLimits& limits,
                  const JointBusMasterOptions& options = {},
                  std::function<void(const std::string&)> log = {});
   ~JointBusMaster();
@@ -87,7 +87,7 @@ class JointBusMaster {
   bool send(const can_frame& f);
 
   bus::CanTransport& bus_;
-  JointLimits limits_;
+  model::JointLimits limits_;
   JointBusMasterOptions options_;
   std::function<void(const std::string&)> log_;
   mutable std::mutex mutex_;

@@ -12,8 +12,8 @@
 #include <cstdint>
 #include <vector>
 
+#include "ngpmpc/model/robot_model.h"
 #include "ngpmpc/robot/esdf_map.h"
-#include "ngpmpc/robot/robot_model.h"
 
 namespace ngpmpc::robot {
 
@@ -60,7 +60,8 @@ struct JointCommand {
 class MppiController {
  public:
   /// Throws std::invalid_argument if `options` is invalid. Keeps references to model and map.
-  MppiController(const RobotModel& model, const EsdfMap& map, const MppiOptions& options = {});
+  MppiController(const model::RobotModel& model, const EsdfMap& map,
+                 const MppiOptions& options = {});
 
   /// The tool pose to reach. `q_hint`, if given, is a configuration that reaches it (from IK):
   /// the rollouts are then also drawn towards it in joint space, which keeps long reaches from
@@ -94,7 +95,7 @@ class MppiController {
   double penetrationOf(const std::vector<Eigen::Isometry3d>& poses) const;
   void brake(const Eigen::VectorXd& q, const Eigen::VectorXd& qd, JointCommand* command) const;
 
-  const RobotModel& model_;
+  const model::RobotModel& model_;
   const EsdfMap& map_;
   MppiOptions options_;
   int n_;

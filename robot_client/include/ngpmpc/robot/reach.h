@@ -11,7 +11,7 @@
 #include <string>
 #include <vector>
 
-#include "ngpmpc/robot/robot_model.h"
+#include "ngpmpc/model/robot_model.h"
 
 namespace ngpmpc::robot {
 
@@ -31,7 +31,7 @@ class JointPathGuide {
  public:
   /// `clearance(q)`: the smallest sphere clearance at q by the controller's own map.
   /// Fails (valid() false) when no waypoint sequence with clear segments is found.
-  JointPathGuide(const RobotModel& model, const Eigen::VectorXd& q_start,
+  JointPathGuide(const model::RobotModel& model, const Eigen::VectorXd& q_start,
                  const std::vector<Eigen::Isometry3d>& waypoints,
                  const std::function<double(const Eigen::VectorXd&)>& clearance, double buffer_m,
                  uint64_t seed = 1);
@@ -49,7 +49,7 @@ class JointPathGuide {
   const std::vector<Eigen::VectorXd>& path() const { return path_; }
 
  private:
-  const RobotModel& model_;
+  const model::RobotModel& model_;
   std::vector<Eigen::VectorXd> path_;
   Eigen::VectorXd fallback_;
   std::string failure_;

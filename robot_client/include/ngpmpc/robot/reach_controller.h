@@ -15,7 +15,7 @@ namespace ngpmpc::robot {
 class ReachController {
  public:
   /// Keeps references to model and map. Throws std::invalid_argument if `options` is invalid.
-  ReachController(const RobotModel& model, const EsdfMap& map, const MppiOptions& options);
+  ReachController(const model::RobotModel& model, const EsdfMap& map, const MppiOptions& options);
 
   /// Prepares a motion from `q_start` to `T_base_goal` (allocates: call before the loop).
   /// `safe_z_m`: travel height of the guide's legs; `guidance` false goes straight for the goal.
@@ -31,7 +31,7 @@ class ReachController {
   const std::string& guideFailure() const { return guide_failure_; }
 
  private:
-  const RobotModel& model_;
+  const model::RobotModel& model_;
   MppiController controller_;
   std::optional<JointPathGuide> guide_;
   Eigen::Isometry3d goal_ = Eigen::Isometry3d::Identity();

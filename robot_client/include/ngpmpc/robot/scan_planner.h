@@ -13,7 +13,7 @@
 #include <vector>
 
 #include "ngpmpc/common/camera.h"
-#include "ngpmpc/robot/robot_model.h"
+#include "ngpmpc/model/robot_model.h"
 
 namespace ngpmpc::robot {
 
@@ -66,11 +66,12 @@ struct ScanPlan {
 };
 
 /// Throws std::invalid_argument when `options` or the workspace is invalid.
-ScanPlan planScan(const RobotModel& model, const Eigen::AlignedBox3d& workspace, double table_top_z,
-                  const Eigen::VectorXd& q_start, const ScanPlanOptions& options = {});
+ScanPlan planScan(const model::RobotModel& model, const Eigen::AlignedBox3d& workspace,
+                  double table_top_z, const Eigen::VectorXd& q_start,
+                  const ScanPlanOptions& options = {});
 
 /// Smallest clearance (metres) of the robot's environment spheres at `q` from the prior.
-double priorClearance(const RobotModel& model, const Eigen::AlignedBox3d& workspace,
+double priorClearance(const model::RobotModel& model, const Eigen::AlignedBox3d& workspace,
                       double table_top_z, const Eigen::VectorXd& q);
 
 /// Coverage of `views` over the workspace cells (see the header comment).

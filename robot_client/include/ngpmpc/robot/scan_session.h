@@ -12,11 +12,11 @@
 #include <vector>
 
 #include "ngpmpc/bus/can_transport.h"
+#include "ngpmpc/model/robot_model.h"
 #include "ngpmpc/robot/camera/camera_source.h"
 #include "ngpmpc/robot/esdf_map.h"
 #include "ngpmpc/robot/mppi.h"
 #include "ngpmpc/robot/reconstruction_client.h"
-#include "ngpmpc/robot/robot_model.h"
 #include "ngpmpc/robot/scan_planner.h"
 
 namespace ngpmpc::robot {
@@ -43,7 +43,7 @@ struct ScanSessionResult {
 };
 
 /// The arm's joint positions from the bus (waits up to timeout_s for a state of every joint).
-Eigen::VectorXd readJointPositions(bus::CanTransport& bus, const RobotModel& model,
+Eigen::VectorXd readJointPositions(bus::CanTransport& bus, const model::RobotModel& model,
                                    double timeout_s);
 
 /// A conservative prior map for moving before the scene is known: the table (everything below
@@ -53,7 +53,7 @@ DenseGrid priorEsdf(const Eigen::AlignedBox3d& workspace, double table_top_z, do
 
 /// Runs the scan. `arm_at(q)` is called with the measured joint positions before each capture
 /// (a simulated camera renders from them). Throws on a bus failure or a refused upload.
-ScanSessionResult runScanSession(bus::CanTransport& bus, const RobotModel& model,
+ScanSessionResult runScanSession(bus::CanTransport& bus, const model::RobotModel& model,
                                  CameraSource& camera,
                                  const std::function<void(const Eigen::VectorXd&)>& arm_at,
                                  ReconstructionClient& client, const std::string& scan_id,

@@ -21,6 +21,7 @@
 #include <string_view>
 #include <vector>
 
+#include "ngpmpc/server/durable_file.h"
 #include "ngpmpc/server/frame_validation.h"
 
 struct sqlite3;
@@ -91,10 +92,5 @@ class FrameStore {
   std::map<std::string, std::shared_ptr<std::mutex>> scan_locks_;
   RecoveryReport recovery_;
 };
-
-/// Writes a whole file durably: temporary name, fsync, rename, fsync of the directory.
-void writeFileDurably(const std::filesystem::path& path, std::string_view bytes);
-/// fsync of a directory (after a rename or create inside it).
-void syncDirectory(const std::filesystem::path& dir);
 
 }  // namespace ngpmpc::server

@@ -1,6 +1,6 @@
 #pragma once
 // Reconstruction jobs: a queue in creation order, a bounded pool of workers (each runs one job
-// through `reconstruct`), cancellation that takes effect at the next training step, and a
+// through `recon::reconstruct`), cancellation that takes effect at the next training step, and a
 // shutdown that lets running jobs finish within a grace period and otherwise puts them back in
 // the queue for the next start.
 
@@ -14,15 +14,15 @@
 #include <thread>
 #include <vector>
 
+#include "ngpmpc/recon/reconstruct.h"
 #include "ngpmpc/server/frame_store.h"
-#include "ngpmpc/server/reconstruct.h"
 
 namespace ngpmpc::server {
 
 struct SchedulerOptions {
-  int workers = 1;              ///< jobs trained at once (one uses every core through TBB)
-  int max_attempts = 2;         ///< runs of one job (a crash during a run costs one)
-  ReconstructOptions defaults;  ///< what a job's zero fields mean
+  int workers = 1;                     ///< jobs trained at once (one uses every core through TBB)
+  int max_attempts = 2;                ///< runs of one job (a crash during a run costs one)
+  recon::ReconstructOptions defaults;  ///< what a job's zero fields mean
   uint64_t max_esdf_values = 64ull << 20;  ///< dense grid size a job may ask for
 };
 
@@ -55,7 +55,7 @@ class JobScheduler {
   bool stopping() const { return stopping_; }
 
   /// The settings a job's options resolve to.
-  ReconstructOptions resolve(const pb::JobOptions& options) const;
+  recon::ReconstructOptions resolve(const pb::JobOptions& options) const;
 
  private:
   struct Live {

@@ -9,9 +9,9 @@
 #include <string>
 #include <vector>
 
+#include "ngpmpc/model/robot_model.h"
 #include "ngpmpc/robot/esdf_map.h"
 #include "ngpmpc/robot/mppi.h"
-#include "ngpmpc/robot/robot_model.h"
 #include "ngpmpc/sim/ground_truth.h"
 
 namespace ngpmpc {
@@ -62,18 +62,18 @@ struct ControlEvalResult {
 /// workspace) until one is admissible: IK within the joint limits with every sphere at least the
 /// buffer clear of the ground truth. Returns nothing after `max_draws` draws.
 std::optional<AdmissiblePose> drawAdmissiblePose(const GroundTruth& truth,
-                                                 const robot::RobotModel& model,
+                                                 const model::RobotModel& model,
                                                  const ControlEvalOptions& options,
                                                  std::mt19937_64& rng);
 
 /// One closed-loop run from `start` to `goal` with the controller on `map`.
-RunResult runReach(const GroundTruth& truth, const robot::RobotModel& model,
+RunResult runReach(const GroundTruth& truth, const model::RobotModel& model,
                    const robot::EsdfMap& map, const AdmissiblePose& start,
                    const AdmissiblePose& goal, const ControlEvalOptions& options);
 
 /// The whole protocol on `map`; `reference` is the ground-truth ESDF for the paper's filtered
 /// rate (when it is the same map, the runs are not repeated).
-ControlEvalResult evaluateControl(const GroundTruth& truth, const robot::RobotModel& model,
+ControlEvalResult evaluateControl(const GroundTruth& truth, const model::RobotModel& model,
                                   const robot::EsdfMap& map, const robot::EsdfMap* reference,
                                   const ControlEvalOptions& options, Progress* progress = nullptr);
 

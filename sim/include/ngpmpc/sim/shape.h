@@ -10,14 +10,11 @@
 #include <string>
 #include <vector>
 
+#include "ngpmpc/common/triangle_mesh.h"
+
 namespace ngpmpc::sim {
 
-struct TriangleMesh {
-  std::vector<Eigen::Vector3f> vertices;
-  std::vector<Eigen::Vector3i> triangles;
-  void append(const TriangleMesh& other);
-  void addTriangle(const Eigen::Vector3f& a, const Eigen::Vector3f& b, const Eigen::Vector3f& c);
-};
+using TriangleMesh = ::ngpmpc::TriangleMesh;
 
 class Shape {
  public:

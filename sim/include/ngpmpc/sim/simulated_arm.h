@@ -8,13 +8,13 @@
 #include <vector>
 
 #include "ngpmpc/bridge/joint_drive.h"
-#include "ngpmpc/robot/robot_model.h"
+#include "ngpmpc/model/robot_model.h"
 
 namespace ngpmpc::sim {
 
 class SimulatedArm {
  public:
-  SimulatedArm(const robot::RobotModel& model, const Eigen::VectorXd& q0,
+  SimulatedArm(const model::RobotModel& model, const Eigen::VectorXd& q0,
                double bandwidth_hz = 10.0);
   /// Advances `duration_s` towards the command (q, qd); non-finite commands are ignored (hold).
   void advance(const Eigen::VectorXd& q_cmd, const Eigen::VectorXd& qd_cmd, double duration_s);

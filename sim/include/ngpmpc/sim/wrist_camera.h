@@ -9,8 +9,8 @@
 #include <memory>
 #include <string>
 
+#include "ngpmpc/model/robot_model.h"
 #include "ngpmpc/robot/camera/camera_source.h"
-#include "ngpmpc/robot/robot_model.h"
 #include "ngpmpc/sim/renderer.h"
 #include "ngpmpc/sim/scene.h"
 
@@ -27,7 +27,7 @@ struct WristCameraOptions {
 class SimulatedWristCamera final : public robot::CameraSource {
  public:
   /// `joint_positions` tells where the arm is when a frame is grabbed.
-  SimulatedWristCamera(const Scene& scene, const robot::RobotModel& model,
+  SimulatedWristCamera(const Scene& scene, const model::RobotModel& model,
                        std::function<Eigen::VectorXd()> joint_positions,
                        const WristCameraOptions& options);
   bool grab(robot::CameraFrame* frame, int timeout_ms) override;
@@ -38,7 +38,7 @@ class SimulatedWristCamera final : public robot::CameraSource {
   const Eigen::Isometry3d& lastTruePose() const { return last_pose_; }
 
  private:
-  const robot::RobotModel& model_;
+  const model::RobotModel& model_;
   std::function<Eigen::VectorXd()> joint_positions_;
   WristCameraOptions options_;
   std::unique_ptr<Renderer> renderer_;

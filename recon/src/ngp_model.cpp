@@ -1,0 +1,431 @@
+#include "ngpmpc/recon/ngp_model.h"
+
+#include <algorithm>
+#include <cmath>
+#include <random>
+#include <stdexcept>
+
+namespace ngpmpc::recon {
+
+std::string HashEncodingConfig::validate() const {
+  std::string e = validateParameters(hashEncodingParameters(), *this);
+  if (e.empty() && finest_resolution < base_resolution)
+    e = "finest_resolution must be in [base_resolution, 1e6], got " +
+        std::to_string(finest_resolution);
+  return e;
+}
+
+HashEncoding::HashEncoding(const HashEncodingConfig& c, uint64_t seed)
+    : levels_(c.levels), features_(c.features_per_level) {
+  if (const std::string e = c.validate(); !e.empty())
+    throw std::invalid_argument("hash encoding: " + e);
+  const int64_t table = int64_t(1) << c.log2_table_size;
+  const double b =
+      levels_ > 1
+          ? std::exp((std::log(c.finest_resolution) - std::log(c.base_resolution)) / (levels_ - 1))
+          : 1.0;
+  int64_t total = 0;
+  for (int l = 0; l < levels_; ++l) {
+    const double res = std::floor(c.base_resolution * std::pow(b, l));
+    const double side = res + 2;
+    const bool dense = side * side * side <= double(table);
+    resolution_.push_back(res);
+    dense_.push_back(dense);
+    offset_.push_back(total);
+    size_.push_back(dense ? int64_t(side * side * side) : table);
+    total += size_.back();
+  }
+  params_.resize(size_t(total) * features_);
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<float> init(-1e-4f, 1e-4f);
+  for (float& p : params_) p = init(rng);
+}
+
+// Calls visit(entry index within the level, trilinear weight, d weight / d position (3), corner
+// bits) for the 8 corners around p.
+template <typename Visit>
+inline void HashEncoding::corners(int level, const float* p, Visit&& visit) const {
+  const float res = float(resolution_[level]);
+  float f[3];
+  int64_t base[3];
+  for (int a = 0; a < 3; ++a) {
+    const float pos = p[a] * res + 0.5f;
+    const float fl = std::floor(pos);
+    f[a] = pos - fl;
+    base[a] = int64_t(fl);
+  }
+  const int64_t side = int64_t(res) + 2;
+  const bool dense = dense_[level];
+  const int64_t size = size_[level];
+  const bool in_range = base[0] >= 0 && base[1] >= 0 && base[2] >= 0 && base[0] + 1 < side &&
+                        base[1] + 1 < side && base[2] + 1 < side;
+  for (int c = 0; c < 8; ++c) {
+    const int64_t i = base[0] + (c & 1), j = base[1] + ((c >> 1) & 1), k = base[2] + (c >> 2);
+    int64_t index;
+    if (dense && in_range) {
+      index = (i * side + j) * side + k;
+    } else {
+      const uint64_t h = uint64_t(i) ^ (uint64_t(j) * 2654435761ull) ^ (uint64_t(k) * 805459861ull);
+      // Hashed levels have a power-of-two size; only a dense level's out-of-range corners
+      // (points outside the unit cube) need the division.
+      index = dense ? int64_t(h % uint64_t(size)) : int64_t(h & uint64_t(size - 1));
+    }
+    const float wx = (c & 1) ? f[0] : 1 - f[0];
+    const float wy = ((c >> 1) & 1) ? f[1] : 1 - f[1];
+    const float wz = (c >> 2) ? f[2] : 1 - f[2];
+    const float dw[3] = {((c & 1) ? 1.f : -1.f) * wy * wz * res,
+                         (((c >> 1) & 1) ? 1.f : -1.f) * wx * wz * res,
+                         ((c >> 2) ? 1.f : -1.f) * wx * wy * res};
+    visit(index, wx * wy * wz, dw);
+  }
+}
+
+// Samples are processed in groups: first every corner index and weight of a group (pure
+// arithmetic), with a prefetch of each corner's table row, then the gathers. The corners of the
+// next group are computed before the current group is gathered, so that its rows have a whole
+// group's work to arrive in, and the memory system fetches many rows at once instead of one
+// sample's eight at a time.
+namespace {
+constexpr int kGroup = 16;
+struct CornerGroup {
+  int64_t index[kGroup][8];
+  float weight[kGroup][8];
+  float dw[kGroup][8][3];
+};
+
+// Runs prepare(first sample, samples, group) for each group of n samples one group ahead of
+// gather(first sample, samples, group).
+template <typename Prepare, typename Gather>
+void pipelinedGroups(int64_t n, Prepare&& prepare, Gather&& gather) {
+  auto size = [n](int64_t s0) { return int(std::min<int64_t>(kGroup, n - s0)); };
+  CornerGroup groups[2];
+  if (n > 0) prepare(0, size(0), groups[0]);
+  for (int64_t s0 = 0, b = 0; s0 < n; s0 += kGroup, b ^= 1) {
+    if (s0 + kGroup < n) prepare(s0 + kGroup, size(s0 + kGroup), groups[b ^ 1]);
+    gather(s0, size(s0), groups[b]);
+  }
+}
+}  // namespace
+
+void HashEncoding::forwardLevel(int level, const float* xyz, int64_t n, float* out) const {
+  const int dims = outputDims(), F = features_;
+  const float* table = params_.data() + offset_[level] * F;
+  auto prepare = [&](int64_t s0, int m, CornerGroup& g) {
+    for (int q = 0; q < m; ++q) {
+      int c = 0;
+      corners(level, xyz + 3 * (s0 + q), [&](int64_t index, float w, const float*) {
+        g.index[q][c] = index;
+        g.weight[q][c] = w;
+        __builtin_prefetch(table + index * F);
+        ++c;
+      });
+    }
+  };
+  pipelinedGroups(n, prepare, [&](int64_t s0, int m, const CornerGroup& g) {
+    for (int q = 0; q < m; ++q) {
+      float acc[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+      for (int c = 0; c < 8; ++c) {
+        const float* e = table + g.index[q][c] * F;
+        const float w = g.weight[q][c];
+        for (int f = 0; f < F; ++f) acc[f] += w * e[f];
+      }
+      float* o = out + (s0 + q) * dims + level * F;
+      for (int f = 0; f < F; ++f) o[f] = acc[f];
+    }
+  });
+}
+
+void HashEncoding::backwardLevel(int level, const float* xyz, int64_t n, const float* d_out,
+                                 float* grad, uint64_t* touched_bits, float* d_xyz) const {
+  const int dims = outputDims(), F = features_;
+  const int64_t off = offset_[level];
+  const float* table = params_.data() + off * F;
+  float* grad_level = grad + off * F;
+  auto prepare = [&](int64_t s0, int m, CornerGroup& g) {
+    for (int q = 0; q < m; ++q) {
+      int c = 0;
+      corners(level, xyz + 3 * (s0 + q), [&](int64_t index, float w, const float* dw) {
+        g.index[q][c] = index;
+        g.weight[q][c] = w;
+        for (int a = 0; a < 3; ++a) g.dw[q][c][a] = dw[a];
+        __builtin_prefetch(grad_level + index * F, 1);
+        if (d_xyz) __builtin_prefetch(table + index * F);
+        ++c;
+      });
+    }
+  };
+  pipelinedGroups(n, prepare, [&](int64_t s0, int m, const CornerGroup& g) {
+    for (int q = 0; q < m; ++q) {
+      const int64_t s = s0 + q;
+      const float* go = d_out + s * dims + level * F;
+      float dp[3] = {0, 0, 0};
+      for (int c = 0; c < 8; ++c) {
+        const int64_t index = g.index[q][c];
+        float* ge = grad_level + index * F;
+        touched_bits[index >> 6] |= uint64_t(1) << (index & 63);
+        const float w = g.weight[q][c];
+        for (int f = 0; f < F; ++f) ge[f] += w * go[f];
+        if (d_xyz) {
+          const float* e = table + index * F;
+          float dot = 0;
+          for (int f = 0; f < F; ++f) dot += go[f] * e[f];
+          for (int a = 0; a < 3; ++a) dp[a] += dot * g.dw[q][c][a];
+        }
+      }
+      if (d_xyz)
+        for (int a = 0; a < 3; ++a) d_xyz[3 * s + a] = dp[a];
+    }
+  });
+}
+
+void HashEncoding::forward(const float* xyz, int64_t n, float* out) const {
+  for (int l = 0; l < levels_; ++l) forwardLevel(l, xyz, n, out);
+}
+
+// ---------------------------------------------------------------------------------------------
+
+Mlp::Mlp(int inputs, int hidden, int hidden_layers, int outputs, uint64_t seed)
+    : inputs_(inputs), hidden_(hidden), outputs_(outputs) {
+  if (inputs < 1 || hidden < 1 || hidden_layers < 1 || outputs < 1)
+    throw std::invalid_argument("mlp: every layer needs at least one neuron");
+  std::mt19937_64 rng(seed);
+  int fan_in = inputs;
+  for (int l = 0; l <= hidden_layers; ++l) {
+    const int fan_out = l == hidden_layers ? outputs : hidden;
+    // He-uniform for the ReLU layers; the same bound keeps the linear output layer small.
+    const float bound = std::sqrt(6.0f / float(fan_in));
+    std::uniform_real_distribution<float> u(-bound, bound);
+    MatrixXf w(fan_out, fan_in);
+    for (int64_t i = 0; i < w.size(); ++i) w.data()[i] = u(rng);
+    weights_.push_back(std::move(w));
+    fan_in = fan_out;
+  }
+}
+
+int64_t Mlp::parameterCount() const {
+  int64_t n = 0;
+  for (const MatrixXf& w : weights_) n += w.size();
+  return n;
+}
+
+Mlp::Workspace Mlp::makeWorkspace(int capacity) const {
+  Workspace ws;
+  for (int l = 0; l < hiddenLayers(); ++l) {
+    ws.hidden.emplace_back(MatrixXf::Zero(hidden_, capacity));
+    ws.d_hidden.emplace_back(MatrixXf::Zero(hidden_, capacity));
+  }
+  for (const MatrixXf& w : weights_) ws.d_weights.emplace_back(MatrixXf::Zero(w.rows(), w.cols()));
+  return ws;
+}
+
+void Mlp::forward(const Eigen::Ref<const MatrixXf>& in, Eigen::Ref<MatrixXf> out, int n,
+                  Workspace& ws) const {
+  const int layers = hiddenLayers();
+  for (int l = 0; l < layers; ++l) {
+    auto h = ws.hidden[l].leftCols(n);
+    if (l == 0)
+      h.noalias() = weights_[0] * in.leftCols(n);
+    else
+      h.noalias() = weights_[l] * ws.hidden[l - 1].leftCols(n);
+    h = h.cwiseMax(0.f);
+  }
+  out.leftCols(n).noalias() = weights_[layers] * ws.hidden[layers - 1].leftCols(n);
+}
+
+void Mlp::backward(const Eigen::Ref<const MatrixXf>& in, const Eigen::Ref<const MatrixXf>& d_out,
+                   int n, Workspace& ws, Eigen::Ref<MatrixXf>* d_in) const {
+  const int layers = hiddenLayers();
+  ws.d_weights[layers].noalias() =
+      d_out.leftCols(n) * ws.hidden[layers - 1].leftCols(n).transpose();
+  for (int l = layers - 1; l >= 0; --l) {
+    auto dh = ws.d_hidden[l].leftCols(n);
+    if (l == layers - 1)
+      dh.noalias() = weights_[l + 1].transpose() * d_out.leftCols(n);
+    else
+      dh.noalias() = weights_[l + 1].transpose() * ws.d_hidden[l + 1].leftCols(n);
+    // ReLU: no gradient where the activation was clamped to zero.
+    dh = (ws.hidden[l].leftCols(n).array() > 0.f).select(dh, 0.f);
+    if (l == 0)
+      ws.d_weights[0].noalias() = dh * in.leftCols(n).transpose();
+    else
+      ws.d_weights[l].noalias() = dh * ws.hidden[l - 1].leftCols(n).transpose();
+  }
+  if (d_in) d_in->leftCols(n).noalias() = weights_[0].transpose() * ws.d_hidden[0].leftCols(n);
+}
+
+// ---------------------------------------------------------------------------------------------
+
+float compositeRay(const float* sigma, const float* dt, const float* rgb, int64_t n,
+                   const float* bg, float* color) {
+  float T = 1.f, c[3] = {0, 0, 0};
+  for (int64_t i = 0; i < n; ++i) {
+    const float w = T * (1.f - std::exp(-sigma[i] * dt[i]));
+    for (int a = 0; a < 3; ++a) c[a] += w * rgb[3 * i + a];
+    T -= w;
+  }
+  for (int a = 0; a < 3; ++a) color[a] = c[a] + T * bg[a];
+  return T;
+}
+
+void compositeRayBackward(const float* sigma, const float* dt, const float* rgb, int64_t n,
+                          const float* color, const float* g, float* d_sigma, float* d_rgb) {
+  float T = 1.f, acc[3] = {0, 0, 0};
+  for (int64_t i = 0; i < n; ++i) {
+    const float w = T * (1.f - std::exp(-sigma[i] * dt[i]));
+    const float T_next = T - w;
+    float cg = 0, sg = 0;
+    for (int a = 0; a < 3; ++a) {
+      const float c = rgb[3 * i + a];
+      d_rgb[3 * i + a] = w * g[a];
+      acc[a] += w * c;
+      cg += c * g[a];
+      sg += (color[a] - acc[a]) * g[a];
+    }
+    d_sigma[i] = dt[i] * (T_next * cg - sg);
+    T = T_next;
+  }
+}
+
+float distortionLoss(const float* sigma, const float* dt, const float* t, int64_t n, float scale,
+                     float* d_sigma) {
+  // With W_<k and M_<k the sums of w_j and w_j m_j before sample k (W_>k, M_>k after it):
+  //   sum_ij w_i w_j |m_i - m_j| = 2 sum_i w_i (m_i W_<i - M_<i),
+  //   G_k = dL/dw_k = 2 (m_k W_<k - M_<k + M_>k - m_k W_>k) + 2/3 w_k dt_k,
+  //   dL/dsigma_k = dt_k (T_{k+1} G_k - sum_{i>k} G_i w_i)   (through w_i = T_i alpha_i).
+  // Three forward walks (totals; G and its weighted total; the gradient) keep it O(n) with no
+  // scratch memory. Each walk recomputes the weights the same way, so they agree exactly.
+  float T = 1.f, W = 0.f, M = 0.f, loss = 0.f;
+  for (int64_t i = 0; i < n; ++i) {
+    const float w = T * (1.f - std::exp(-sigma[i] * dt[i]));
+    const float m = t[i] + 0.5f * dt[i];
+    loss += 2.f * w * (m * W - M) + w * w * dt[i] / 3.f;
+    W += w;
+    M += w * m;
+    T -= w;
+  }
+  if (!d_sigma) return loss;
+  const float W_total = W, M_total = M;
+  auto G = [&](float w, float m, float dt_k, float W_before, float M_before) {
+    const float W_after = W_total - W_before - w, M_after = M_total - M_before - w * m;
+    return 2.f * (m * W_before - M_before + M_after - m * W_after) + 2.f / 3.f * w * dt_k;
+  };
+  float GW_total = 0.f;
+  T = 1.f, W = 0.f, M = 0.f;
+  for (int64_t i = 0; i < n; ++i) {
+    const float w = T * (1.f - std::exp(-sigma[i] * dt[i]));
+    const float m = t[i] + 0.5f * dt[i];
+    GW_total += G(w, m, dt[i], W, M) * w;
+    W += w;
+    M += w * m;
+    T -= w;
+  }
+  float GW_upto = 0.f;
+  T = 1.f, W = 0.f, M = 0.f;
+  for (int64_t k = 0; k < n; ++k) {
+    const float w = T * (1.f - std::exp(-sigma[k] * dt[k]));
+    const float m = t[k] + 0.5f * dt[k];
+    const float g = G(w, m, dt[k], W, M);
+    GW_upto += g * w;
+    const float T_next = T - w;
+    d_sigma[k] += scale * dt[k] * (T_next * g - (GW_total - GW_upto));
+    W += w;
+    M += w * m;
+    T = T_next;
+  }
+  return loss;
+}
+
+void sphericalHarmonics16(float x, float y, float z, float* o) {
+  const float xx = x * x, yy = y * y, zz = z * z, xy = x * y, yz = y * z, xz = x * z;
+  o[0] = 0.28209479177f;
+  o[1] = -0.48860251190f * y;
+  o[2] = 0.48860251190f * z;
+  o[3] = -0.48860251190f * x;
+  o[4] = 1.09254843059f * xy;
+  o[5] = -1.09254843059f * yz;
+  o[6] = 0.94617469575f * zz - 0.31539156525f;
+  o[7] = -1.09254843059f * xz;
+  o[8] = 0.54627421529f * (xx - yy);
+  o[9] = 0.59004358992f * y * (-3.0f * xx + yy);
+  o[10] = 2.89061144264f * xy * z;
+  o[11] = 0.45704579946f * y * (1.0f - 5.0f * zz);
+  o[12] = 0.37317633259f * z * (5.0f * zz - 3.0f);
+  o[13] = 0.45704579946f * x * (1.0f - 5.0f * zz);
+  o[14] = 1.44530572132f * z * (xx - yy);
+  o[15] = 0.59004358992f * x * (-xx + 3.0f * yy);
+}
+
+// ---------------------------------------------------------------------------------------------
+
+void DenseAdam::update(float* p, const float* g, int64_t n, const AdamConfig& c, double lr,
+                       int64_t step, int64_t offset) {
+  if (offset < 0 || offset + n > int64_t(m_.size()))
+    throw std::out_of_range("DenseAdam: entries [" + std::to_string(offset) + ", " +
+                            std::to_string(offset + n) + ") outside its " +
+                            std::to_string(m_.size()));
+  float* m = m_.data() + offset;
+  float* v = v_.data() + offset;
+  const float b1 = float(c.beta1), b2 = float(c.beta2);
+  const float c1 = float(1 - std::pow(c.beta1, double(step)));
+  const float c2 = float(1 - std::pow(c.beta2, double(step)));
+  const float rate = float(lr), eps = float(c.epsilon), wd = float(c.weight_decay);
+  for (int64_t i = 0; i < n; ++i) {
+    const float gi = g[i] + wd * p[i];
+    m[i] = b1 * m[i] + (1 - b1) * gi;
+    v[i] = b2 * v[i] + (1 - b2) * gi * gi;
+    p[i] -= rate * (m[i] / c1) / (std::sqrt(v[i] / c2) + eps);
+  }
+}
+
+SparseAdam::SparseAdam(int64_t entries, int features, double beta1, double beta2)
+    : features_(features),
+      m_(size_t(entries) * features, 0.f),
+      v_(size_t(entries) * features, 0.f),
+      last_(size_t(entries), 0u),
+      beta1_(beta1),
+      beta2_(beta2),
+      decay1_(kDecayTable),
+      decay2_(kDecayTable) {
+  // beta^k for the k steps since an entry's last update, looked up instead of pow(). Built
+  // here, not on first use: levels are updated from several threads at once.
+  for (int k = 0; k < kDecayTable; ++k) {
+    decay1_[k] = float(std::pow(beta1, k));
+    decay2_[k] = float(std::pow(beta2, k));
+  }
+}
+
+void SparseAdam::update(float* p, float* g, uint64_t* touched_bits, int64_t level_entries,
+                        int64_t entry_offset, const AdamConfig& c, double lr, uint32_t step) {
+  if (c.beta1 != beta1_ || c.beta2 != beta2_)
+    throw std::invalid_argument("SparseAdam: betas differ from those it was built with");
+  const float b1 = float(c.beta1), b2 = float(c.beta2);
+  const float c1 = float(1 - std::pow(c.beta1, double(step)));
+  const float c2 = float(1 - std::pow(c.beta2, double(step)));
+  const float rate = float(lr), eps = float(c.epsilon);
+  const int F = features_;
+  // The entries in index order, one word of the bit set at a time: the moments, parameters and
+  // gradients are read as forward streams, which the hardware prefetches.
+  const int64_t words = (level_entries + 63) / 64;
+  for (int64_t w = 0; w < words; ++w) {
+    uint64_t bits = touched_bits[w];
+    if (!bits) continue;
+    touched_bits[w] = 0;
+    while (bits) {
+      const int64_t e = entry_offset + w * 64 + __builtin_ctzll(bits);
+      bits &= bits - 1;
+      const uint32_t k = std::min<uint32_t>(step - last_[e], kDecayTable - 1);
+      last_[e] = step;
+      const float d1 = decay1_[k], d2 = decay2_[k];
+      for (int f = 0; f < F; ++f) {
+        const int64_t i = e * F + f;
+        const float gi = g[i];
+        g[i] = 0;  // the gradient buffer is all zeros between steps
+        m_[i] = d1 * m_[i] + (1 - b1) * gi;
+        v_[i] = d2 * v_[i] + (1 - b2) * gi * gi;
+        p[i] -= rate * (m_[i] / c1) / (std::sqrt(v_[i] / c2) + eps);
+      }
+    }
+  }
+}
+
+}  // namespace ngpmpc::recon

@@ -1,0 +1,208 @@
+#include "ngpmpc/recon/reconstruct.h"
+
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <stdexcept>
+
+#include "ngpmpc/common/esdf_vdb.h"
+#include "ngpmpc/common/progress.h"
+
+namespace ngpmpc::recon {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double since(Clock::time_point t) {
+  return std::chrono::duration<double>(Clock::now() - t).count();
+}
+
+}  // namespace
+
+std::optional<Eigen::AlignedBox3d> datasetWorkspace(const ScanDataset& d) {
+  if (!d.extra.is_object() || !d.extra.contains("workspace")) return std::nullopt;
+  const nlohmann::json& w = d.extra["workspace"];
+  auto vec = [&](const char* key) {
+    if (!w.contains(key) || !w[key].is_array() || w[key].size() != 3)
+      throw std::runtime_error(std::string("ngpmpc.workspace.") + key + ": must be 3 numbers");
+    Eigen::Vector3d v;
+    for (int a = 0; a < 3; ++a) {
+      if (!w[key][a].is_number())
+        throw std::runtime_error(std::string("ngpmpc.workspace.") + key + ": must be 3 numbers");
+      v[a] = w[key][a].get<double>();
+    }
+    return v;
+  };
+  return Eigen::AlignedBox3d(vec("min"), vec("max"));
+}
+
+double heldOutPsnr(const RadianceFieldTrainer& field, const CameraIntrinsics& k,
+                   const std::vector<TrainingView>& views, int stride) {
+  double se = 0;
+  int64_t count = 0;
+  for (const TrainingView& v : views) {
+    std::vector<float> o, d, target;
+    for (int y = stride / 2; y < k.height; y += stride)
+      for (int x = stride / 2; x < k.width; x += stride) {
+        const Eigen::Vector3d dir =
+            v.T_base_camera.linear() * k.ray(Eigen::Vector2d(x + 0.5, y + 0.5)).normalized();
+        const cv::Vec3b px = v.rgb.at<cv::Vec3b>(y, x);
+        for (int a = 0; a < 3; ++a) {
+          o.push_back(float(v.T_base_camera.translation()[a]));
+          d.push_back(float(dir[a]));
+          target.push_back(float(px[a]) / 255.f);
+        }
+      }
+    std::vector<float> rgb(o.size());
+    field.render(o.data(), d.data(), int64_t(o.size() / 3), rgb.data(), nullptr);
+    for (size_t i = 0; i < rgb.size(); ++i) {
+      const double e = std::clamp(rgb[i], 0.f, 1.f) - target[i];
+      se += e * e;
+    }
+    count += int64_t(rgb.size());
+  }
+  return count ? -10.0 * std::log10(std::max(se / double(count), 1e-12)) : 0.0;
+}
+
+nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
+                           const ReconstructOptions& o, const std::filesystem::path& out_dir,
+                           const StepCallback& on_step) {
+  validate(o.extraction);  // before the minutes of training, not after
+  const auto start = Clock::now();
+  nlohmann::json report;
+  nlohmann::json timings;
+
+  auto t0 = Clock::now();
+  const ScanDataset dataset = readTransformsJson(transforms_json);
+  std::optional<Eigen::AlignedBox3d> workspace = o.workspace;
+  if (!workspace) workspace = datasetWorkspace(dataset);
+  if (!workspace)
+    throw std::runtime_error(transforms_json.string() +
+                             ": no workspace: pass --workspace or add ngpmpc.workspace");
+  if (!(workspace->sizes().array() > 0).all())
+    throw std::runtime_error("workspace: max must exceed min on every axis");
+  TrainingData all = loadTrainingData(transforms_json, dataset);
+  TrainingData train{all.intrinsics, {}};
+  std::vector<TrainingView> held_out;
+  const int every = o.holdout_every;
+  for (size_t n = 0; n < all.views.size(); ++n) {
+    const bool hold =
+        every > 0 && all.views.size() >= size_t(2 * every) && int(n % size_t(every)) == every / 2;
+    (hold ? held_out : train.views).push_back(std::move(all.views[n]));
+  }
+  timings["load_s"] = since(t0);
+  std::filesystem::create_directories(out_dir);
+
+  // Train.
+  t0 = Clock::now();
+  const SceneBox box = SceneBox::aroundWorkspace(*workspace);
+  const std::vector<std::string> names = [&] {
+    std::vector<std::string> v;
+    for (const TrainingView& tv : train.views) v.push_back(tv.name);
+    return v;
+  }();
+  const CameraIntrinsics camera = train.intrinsics;
+  std::unique_ptr<RadianceFieldTrainer> trainer = makeCpuTrainer(o.trainer, std::move(train), box);
+  double samples = 0;
+  int done = 0;
+  {
+    Progress progress("train", o.trainer.iterations, "it");
+    for (int it = 0; it < o.trainer.iterations; ++it) {
+      trainer->step();
+      const TrainingStats& s = trainer->stats();
+      samples += double(s.samples);
+      done = it + 1;
+      if (it % 10 == 0 || it + 1 == o.trainer.iterations) {
+        char status[160];
+        std::snprintf(status, sizeof status,
+                      "loss %.5f  psnr %.2f dB  %d rays x %.0f samples  occupied %.1f%%  %.0f k "
+                      "samples/s",
+                      s.loss_ema, s.psnr, s.rays, double(s.samples) / std::max(1, s.rays),
+                      100 * s.occupied_share, s.samples_per_second / 1e3);
+        progress.setStatus(status);
+      }
+      progress.set(done);
+      if (on_step && !on_step(s)) break;
+    }
+    progress.finish();
+  }
+  const double train_s = since(t0);
+  timings["train_s"] = train_s;
+  const TrainingStats& stats = trainer->stats();
+
+  t0 = Clock::now();
+  const double psnr = held_out.empty() ? std::nan("") : heldOutPsnr(*trainer, camera, held_out, 4);
+  timings["held_out_psnr_s"] = since(t0);
+
+  // Geometry.
+  const GridSpec esdf_spec =
+      o.esdf_voxel_m > 0
+          ? GridSpec::covering(workspace->min() - Eigen::Vector3d::Constant(o.esdf_padding_m),
+                               workspace->max() + Eigen::Vector3d::Constant(o.esdf_padding_m),
+                               o.esdf_voxel_m)
+          : GridSpec::cellCentres(workspace->min(), workspace->max(),
+                                  Eigen::Vector3i(300, 250, 90));
+  const ExtractionResult geo = extractGeometry(*trainer, camera, trainer->refinedPoses(), esdf_spec,
+                                               *workspace, o.extraction);
+  timings["density_s"] = geo.seconds_density;
+  timings["mesh_s"] = geo.seconds_mesh;
+  timings["visibility_s"] = geo.seconds_visibility;
+  timings["floaters_s"] = geo.seconds_floaters;
+  timings["esdf_s"] = geo.seconds_esdf;
+
+  t0 = Clock::now();
+  writePly(out_dir / "mesh.ply", geo.mesh);
+  writeEsdfVdb(out_dir / "esdf.vdb", geo.esdf);
+  writeDenseGrid(out_dir / "esdf.esdf", geo.esdf);
+  timings["write_s"] = since(t0);
+  timings["total_s"] = since(start);
+
+  report["format"] = "ngpmpc-reconstruction/1";
+  report["dataset"] = transforms_json.string();
+  report["trainer"] = "cpu";
+  report["settings"] = o.trainer.toJson();
+  report["settings"]["iterations_done"] = done;
+  report["extraction"] = parametersToJson(extractionParameters(), o.extraction);
+  report["workspace"] = {
+      {"min", {workspace->min().x(), workspace->min().y(), workspace->min().z()}},
+      {"max", {workspace->max().x(), workspace->max().y(), workspace->max().z()}}};
+  report["esdf_grid"] = {
+      {"origin", {esdf_spec.origin_m.x(), esdf_spec.origin_m.y(), esdf_spec.origin_m.z()}},
+      {"voxel",
+       {esdf_spec.voxel_size_m.x(), esdf_spec.voxel_size_m.y(), esdf_spec.voxel_size_m.z()}},
+      {"dims", {esdf_spec.dims.x(), esdf_spec.dims.y(), esdf_spec.dims.z()}}};
+  report["frames"] = {{"train", names.size()}, {"held_out", held_out.size()}};
+  report["timings"] = timings;
+  report["final_loss"] = stats.loss_ema;
+  report["train_psnr_db"] = stats.psnr;
+  report["held_out_psnr_db"] = std::isfinite(psnr) ? nlohmann::json(psnr) : nlohmann::json();
+  report["mean_samples_per_second"] = samples / std::max(train_s, 1e-9);
+  report["occupied_share"] = stats.occupied_share;
+  report["pose_refinement"] = {{"enabled", o.trainer.refine_poses},
+                               {"mean_correction_mm", 1e3 * stats.mean_pose_correction_m},
+                               {"mean_correction_deg", stats.mean_pose_correction_deg}};
+  report["exposure"] = {{"enabled", o.trainer.learn_exposure},
+                        {"mean_abs_log_gain", stats.mean_abs_log_exposure}};
+  report["mesh"] = {{"vertices", geo.mesh.vertices.size()},
+                    {"triangles", geo.mesh.triangles.size()},
+                    {"open_boundary_edge_share_in_workspace", geo.open_edge_share}};
+  report["unobserved_share"] =
+      geo.density_voxels ? double(geo.unobserved_voxels) / double(geo.density_voxels) : 0.0;
+  report["speck_share"] =
+      geo.density_voxels ? double(geo.speck_voxels) / double(geo.density_voxels) : 0.0;
+  report["haze_share"] =
+      geo.density_voxels ? double(geo.haze_voxels) / double(geo.density_voxels) : 0.0;
+  report["table_plane"] = {{"found", geo.table.found},
+                           {"z_m", {geo.table.a, geo.table.b, geo.table.c}},
+                           {"support", geo.table.support},
+                           {"rms_m", geo.table.rms_m},
+                           {"columns_flattened", geo.table_columns}};
+  report["roof_fill_share"] =
+      geo.density_voxels ? double(geo.roof_voxels) / double(geo.density_voxels) : 0.0;
+  report["floater_share"] =
+      geo.density_voxels ? double(geo.floater_voxels) / double(geo.density_voxels) : 0.0;
+  std::ofstream(out_dir / "report.json") << report.dump(2) << "\n";
+  return report;
+}
+
+}  // namespace ngpmpc::recon

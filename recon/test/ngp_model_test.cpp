@@ -1,0 +1,477 @@
+// Gradient checks against finite differences, determinism, bad datasets.
+
+#include <gtest/gtest.h>
+#include <tbb/global_control.h>
+
+#include <algorithm>
+#include <cmath>
+#include <fstream>
+#include <random>
+
+#include "ngp_test_util.h"
+#include "ngpmpc/recon/ngp_model.h"
+#include "ngpmpc/recon/trainer.h"
+
+namespace ngpmpc::recon {
+namespace {
+
+HashEncodingConfig smallHash() {
+  HashEncodingConfig c;
+  c.levels = 6;
+  c.features_per_level = 2;
+  c.log2_table_size = 10;  // levels above 8 cells are hashed
+  c.base_resolution = 3;
+  c.finest_resolution = 40;
+  return c;
+}
+
+// loss = sum_s sum_d weight(d, s) * enc(d, s), so dloss/denc = weight.
+double encodingLoss(const HashEncoding& e, const std::vector<float>& xyz, const MatrixXf& weight) {
+  const int64_t n = int64_t(xyz.size() / 3);
+  MatrixXf enc(e.outputDims(), n);
+  e.forward(xyz.data(), n, enc.data());
+  return double((enc.array() * weight.array()).sum());
+}
+
+TEST(HashEncoding, GradientsMatchFiniteDifferences) {
+  HashEncoding e(smallHash(), 3);
+  std::mt19937 rng(1);
+  std::uniform_real_distribution<float> u(0.02f, 0.98f), g(-1.f, 1.f);
+  for (float& p : e.parameters()) p = g(rng);  // large enough for the position gradient
+  const int n = 40;
+  std::vector<float> xyz(3 * n);
+  for (float& v : xyz) v = u(rng);
+  MatrixXf weight(e.outputDims(), n);
+  for (int64_t i = 0; i < weight.size(); ++i) weight.data()[i] = g(rng);
+
+  std::vector<float> grad(e.parameters().size(), 0.f);
+  std::vector<float> d_xyz_total(3 * n, 0.f);
+  for (int l = 0; l < e.levels(); ++l) {
+    std::vector<uint64_t> bits((e.levelSize(l) + 63) / 64, 0);
+    std::vector<float> d_xyz(3 * n);
+    e.backwardLevel(l, xyz.data(), n, weight.data(), grad.data(), bits.data(), d_xyz.data());
+    for (int i = 0; i < 3 * n; ++i) d_xyz_total[i] += d_xyz[i];
+    // The marked entries are those with a gradient (40 samples: two whole groups of corners and
+    // a part one), and no bit past the level's end is set.
+    int64_t marked = 0;
+    for (int64_t k = 0; k < int64_t(bits.size()) * 64; ++k) {
+      const bool bit = (bits[size_t(k >> 6)] >> (k & 63)) & 1;
+      if (k >= e.levelSize(l)) {
+        ASSERT_FALSE(bit) << "level " << l << " entry " << k;
+        continue;
+      }
+      bool nonzero = false;
+      for (int f = 0; f < e.features(); ++f)
+        nonzero |= grad[size_t((e.levelOffset(l) + k) * e.features() + f)] != 0.f;
+      ASSERT_EQ(bit, nonzero) << "level " << l << " entry " << k;
+      marked += bit;
+    }
+    EXPECT_GT(marked, 0);
+  }
+  // Table entries: the loss is linear in them, so central differences are exact up to rounding.
+  int checked = 0;
+  for (size_t i = 0; i < grad.size(); i += 37) {
+    const float keep = e.parameters()[i];
+    const float h = 1e-2f;
+    e.parameters()[i] = keep + h;
+    const double up = encodingLoss(e, xyz, weight);
+    e.parameters()[i] = keep - h;
+    const double down = encodingLoss(e, xyz, weight);
+    e.parameters()[i] = keep;
+    EXPECT_NEAR(grad[i], (up - down) / (2 * h), 2e-3) << "entry " << i;
+    ++checked;
+  }
+  EXPECT_GT(checked, 100);
+  // Positions: trilinear interpolation is smooth inside a cell; a small step stays inside.
+  for (int i = 0; i < 3 * n; i += 5) {
+    const float keep = xyz[i];
+    const float h = 1e-4f;
+    xyz[i] = keep + h;
+    const double up = encodingLoss(e, xyz, weight);
+    xyz[i] = keep - h;
+    const double down = encodingLoss(e, xyz, weight);
+    xyz[i] = keep;
+    const double fd = (up - down) / (2 * h);
+    EXPECT_NEAR(d_xyz_total[i], fd, 0.02 * std::max(1.0, std::abs(fd))) << "coordinate " << i;
+  }
+}
+
+TEST(SparseAdam, MatchesDenseAdamWhenEveryEntryIsTouched) {
+  const int entries = 64, F = 2;
+  std::vector<float> dense(entries * F, 0.5f), sparse = dense, grad(entries * F);
+  DenseAdam d(entries * F);
+  SparseAdam s(entries, F);
+  AdamConfig c;
+  std::vector<uint64_t> bits(1, ~uint64_t(0));
+  std::mt19937 rng(5);
+  std::normal_distribution<float> g;
+  for (uint32_t step = 1; step <= 20; ++step) {
+    for (float& v : grad) v = g(rng);
+    std::vector<float> sparse_grad = grad;
+    d.update(dense.data(), grad.data(), entries * F, c, 1e-2, step);
+    s.update(sparse.data(), sparse_grad.data(), bits.data(), entries, 0, c, 1e-2, step);
+    // The sparse update leaves the gradient buffer zeroed and the bits clear.
+    for (float v : sparse_grad) ASSERT_EQ(v, 0.f);
+    ASSERT_EQ(bits[0], 0u);
+    bits[0] = ~uint64_t(0);
+  }
+  for (int i = 0; i < entries * F; ++i) EXPECT_NEAR(sparse[i], dense[i], 1e-5) << i;
+}
+
+// Entries marked in three different words of the bit set, one of them the last, part-used
+// word: only they move (each as dense Adam would move it alone), their gradients are zeroed, and
+// the bits are cleared; every other entry and gradient is left as it was.
+TEST(SparseAdam, UpdatesOnlyTheMarkedEntries) {
+  const int entries = 150, F = 2;
+  const std::vector<int> marked = {3, 64, 149};
+  std::vector<float> params(entries * F, 0.5f), grad(entries * F, 0.f);
+  for (int e = 0; e < entries * F; ++e) grad[e] = 0.25f + 0.001f * float(e);
+  std::vector<uint64_t> bits(3, 0);
+  for (int e : marked) bits[size_t(e >> 6)] |= uint64_t(1) << (e & 63);
+  const std::vector<float> grad_before = grad;
+  SparseAdam s(entries, F);
+  AdamConfig c;
+  s.update(params.data(), grad.data(), bits.data(), entries, 0, c, 1e-2, 1);
+  for (uint64_t w : bits) EXPECT_EQ(w, 0u);
+  for (int e = 0; e < entries; ++e) {
+    const bool is_marked = std::find(marked.begin(), marked.end(), e) != marked.end();
+    for (int f = 0; f < F; ++f) {
+      const int i = e * F + f;
+      if (is_marked) {
+        std::vector<float> one = {0.5f}, g = {grad_before[i]};
+        DenseAdam d(1);
+        d.update(one.data(), g.data(), 1, c, 1e-2, 1);
+        EXPECT_FLOAT_EQ(params[i], one[0]) << e;
+        EXPECT_EQ(grad[i], 0.f) << e;
+      } else {
+        EXPECT_EQ(params[i], 0.5f) << e;
+        EXPECT_EQ(grad[i], grad_before[i]) << e;
+      }
+    }
+  }
+}
+
+TEST(HashEncoding, CoarseLevelsAreDenseFineLevelsHashed) {
+  HashEncoding e(smallHash(), 3);
+  EXPECT_TRUE(e.isDense(0));
+  EXPECT_FALSE(e.isDense(e.levels() - 1));
+  EXPECT_EQ(e.levelSize(e.levels() - 1), 1 << 10);
+  EXPECT_DOUBLE_EQ(e.resolution(0), 3);
+  EXPECT_DOUBLE_EQ(e.resolution(e.levels() - 1), 40);
+}
+
+TEST(Mlp, GradientsMatchFiniteDifferences) {
+  const Mlp mlp0(5, 8, 2, 3, 11);
+  Mlp mlp = mlp0;
+  const int n = 7;
+  std::mt19937 rng(2);
+  std::normal_distribution<float> g;
+  MatrixXf in(5, n), weight(3, n);
+  for (int64_t i = 0; i < in.size(); ++i) in.data()[i] = g(rng);
+  for (int64_t i = 0; i < weight.size(); ++i) weight.data()[i] = g(rng);
+  auto loss = [&](const Mlp& m, const MatrixXf& x) {
+    Mlp::Workspace ws = m.makeWorkspace(n);
+    MatrixXf out(3, n);
+    m.forward(x, out, n, ws);
+    return double((out.array() * weight.array()).sum());
+  };
+  Mlp::Workspace ws = mlp.makeWorkspace(n);
+  MatrixXf out(3, n), d_in(5, n);
+  mlp.forward(in, out, n, ws);
+  Eigen::Ref<MatrixXf> d_in_ref(d_in);
+  mlp.backward(in, weight, n, ws, &d_in_ref);
+  const double h = 1e-3;
+  for (size_t l = 0; l < mlp.weights().size(); ++l)
+    for (int64_t i = 0; i < mlp.weights()[l].size(); ++i) {
+      const float keep = mlp.weights()[l].data()[i];
+      mlp.weights()[l].data()[i] = float(keep + h);
+      const double up = loss(mlp, in);
+      mlp.weights()[l].data()[i] = float(keep - h);
+      const double down = loss(mlp, in);
+      mlp.weights()[l].data()[i] = keep;
+      EXPECT_NEAR(ws.d_weights[l].data()[i], (up - down) / (2 * h), 5e-3)
+          << "layer " << l << " weight " << i;
+    }
+  for (int64_t i = 0; i < in.size(); ++i) {
+    MatrixXf x = in;
+    x.data()[i] += float(h);
+    const double up = loss(mlp, x);
+    x.data()[i] -= float(2 * h);
+    const double down = loss(mlp, x);
+    EXPECT_NEAR(d_in.data()[i], (up - down) / (2 * h), 5e-3) << "input " << i;
+  }
+}
+
+TEST(Compositing, GradientsMatchFiniteDifferences) {
+  const int n = 12;
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<float> u(0.f, 1.f);
+  std::vector<float> sigma(n), dt(n), rgb(3 * n);
+  for (int i = 0; i < n; ++i) {
+    sigma[i] = 50.f + 400.f * u(rng);
+    dt[i] = 0.001f + 0.002f * u(rng);
+  }
+  for (float& c : rgb) c = u(rng);
+  const float bg[3] = {0.2f, 0.5f, 0.8f}, g[3] = {0.7f, -1.3f, 0.4f};
+  auto loss = [&](const std::vector<float>& s, const std::vector<float>& c) {
+    float col[3];
+    compositeRay(s.data(), dt.data(), c.data(), n, bg, col);
+    return double(g[0] * col[0] + g[1] * col[1] + g[2] * col[2]);
+  };
+  float color[3];
+  const float T = compositeRay(sigma.data(), dt.data(), rgb.data(), n, bg, color);
+  EXPECT_GT(T, 0.f);
+  EXPECT_LT(T, 1.f);
+  std::vector<float> d_sigma(n), d_rgb(3 * n);
+  compositeRayBackward(sigma.data(), dt.data(), rgb.data(), n, color, g, d_sigma.data(),
+                       d_rgb.data());
+  for (int i = 0; i < n; ++i) {
+    std::vector<float> s = sigma;
+    const float h = 0.05f;
+    s[i] = sigma[i] + h;
+    const double up = loss(s, rgb);
+    s[i] = sigma[i] - h;
+    const double down = loss(s, rgb);
+    EXPECT_NEAR(d_sigma[i], (up - down) / (2 * h), 2e-5) << "sigma " << i;
+  }
+  for (int i = 0; i < 3 * n; ++i) {
+    std::vector<float> c = rgb;
+    const float h = 1e-2f;
+    c[i] = rgb[i] + h;
+    const double up = loss(sigma, c);
+    c[i] = rgb[i] - h;
+    const double down = loss(sigma, c);
+    EXPECT_NEAR(d_rgb[i], (up - down) / (2 * h), 1e-4) << "rgb " << i;
+  }
+}
+
+TEST(DistortionLoss, GradientsMatchFiniteDifferences) {
+  const int n = 16;
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<float> u(0.f, 1.f);
+  std::vector<double> sigma(n), dt(n), t(n);
+  double at = 0.3;
+  for (int i = 0; i < n; ++i) {
+    sigma[i] = 20.0 + 300.0 * u(rng);
+    dt[i] = 0.002 + 0.004 * u(rng);
+    t[i] = at;
+    at += dt[i] + (i == 7 ? 0.05 : 0.0);  // a gap, as after skipped empty cells
+  }
+  auto loss = [&](const std::vector<double>& s) {
+    // Straight from the definition, O(n^2), in double precision.
+    std::vector<double> w(n), m(n);
+    double T = 1;
+    for (int i = 0; i < n; ++i) {
+      w[i] = T * (1 - std::exp(-s[i] * dt[i]));
+      m[i] = t[i] + 0.5 * dt[i];
+      T -= w[i];
+    }
+    double L = 0;
+    for (int i = 0; i < n; ++i) {
+      for (int j = 0; j < n; ++j) L += w[i] * w[j] * std::abs(m[i] - m[j]);
+      L += w[i] * w[i] * dt[i] / 3;
+    }
+    return L;
+  };
+  std::vector<float> sf(sigma.begin(), sigma.end()), dtf(dt.begin(), dt.end()),
+      tf(t.begin(), t.end()), d_sigma(n, 0.5f);
+  const float scale = 2.f;
+  const float L = distortionLoss(sf.data(), dtf.data(), tf.data(), n, scale, d_sigma.data());
+  EXPECT_NEAR(L, loss(sigma), 1e-6);
+  EXPECT_GT(L, 0.f);
+  for (int i = 0; i < n; ++i) {
+    std::vector<double> s = sigma;
+    const double h = 1e-3;
+    s[i] = sigma[i] + h;
+    const double up = loss(s);
+    s[i] = sigma[i] - h;
+    const double down = loss(s);
+    // d_sigma started at 0.5: the gradient is added, scaled.
+    EXPECT_NEAR(d_sigma[i] - 0.5f, scale * (up - down) / (2 * h), 1e-6) << "sigma " << i;
+  }
+  // One opaque sample carries all the weight: nothing left to move.
+  const float one_s = 1e5f, one_dt = 0.01f, one_t = 0.5f;
+  float d_one = 0;
+  EXPECT_NEAR(distortionLoss(&one_s, &one_dt, &one_t, 1, 1.f, &d_one), one_dt / 3, 1e-7);
+}
+
+TrainerConfig tinyConfig() {
+  TrainerConfig c;
+  c.hash.levels = 8;
+  c.hash.log2_table_size = 14;
+  c.hash.finest_resolution = 256;
+  c.iterations = 40;
+  c.samples_per_batch = 8192;
+  c.occupancy_resolution = 32;
+  c.cascades = 2;
+  c.occupancy_interval = 8;
+  c.occupancy_cells_per_update = 2048;
+  c.pose_start_fraction = 0.5;
+  return c;
+}
+
+std::vector<float> trainAndProbe(const std::filesystem::path& scan, int threads,
+                                 std::vector<double>* losses) {
+  tbb::global_control limit(tbb::global_control::max_allowed_parallelism, threads);
+  const ScanDataset d = readTransformsJson(scan);
+  const TrainerConfig c = tinyConfig();
+  auto t =
+      makeCpuTrainer(c, loadTrainingData(scan, d),
+                     SceneBox::aroundWorkspace(Eigen::AlignedBox3d(
+                         Eigen::Vector3d(0.35, -0.15, 0.0), Eigen::Vector3d(0.65, 0.15, 0.15))));
+  for (int i = 0; i < c.iterations; ++i) {
+    t->step();
+    losses->push_back(t->stats().loss);
+  }
+  std::vector<float> xyz, sigma(50);
+  for (int i = 0; i < 50; ++i) {
+    xyz.push_back(0.4f + 0.004f * float(i));
+    xyz.push_back(0.01f * float(i % 7) - 0.03f);
+    xyz.push_back(0.002f * float(i));
+  }
+  t->density(xyz.data(), 50, sigma.data());
+  for (const Eigen::Isometry3d& T : t->refinedPoses())
+    for (int a = 0; a < 3; ++a) sigma.push_back(float(T.translation()[a]));
+  return sigma;
+}
+
+TEST(CpuTrainer, FixedSeedGivesIdenticalResultsOnAnyThreadCount) {
+  const auto scan = test::renderSphereScan("ngpmpc_determinism", 6, 64, 48);
+  std::vector<double> l1, l2, l3;
+  const std::vector<float> a = trainAndProbe(scan, 1, &l1);
+  const std::vector<float> b = trainAndProbe(scan, 1, &l2);
+  const std::vector<float> c = trainAndProbe(scan, 2, &l3);
+  EXPECT_EQ(l1, l2);
+  EXPECT_EQ(a, b);
+  EXPECT_EQ(l1, l3);
+  EXPECT_EQ(a, c);
+  // It learns: the loss of the last steps is below that of the first ones.
+  EXPECT_LT(l1.back() + l1[l1.size() - 2], l1[0] + l1[1]);
+}
+
+// The sparsity loss makes density that the images do not need cost something: after the same
+// steps, the air above the sphere is emptier with it than without.
+TEST(CpuTrainer, SparsityLossEmptiesTheAir) {
+  const auto scan = test::renderSphereScan("ngpmpc_sparsity", 6, 64, 48);
+  const ScanDataset d = readTransformsJson(scan);
+  auto airDensity = [&](double weight) {
+    TrainerConfig c = tinyConfig();
+    c.sparsity_weight = weight;
+    auto t =
+        makeCpuTrainer(c, loadTrainingData(scan, d),
+                       SceneBox::aroundWorkspace(Eigen::AlignedBox3d(
+                           Eigen::Vector3d(0.35, -0.15, 0.0), Eigen::Vector3d(0.65, 0.15, 0.15))));
+    for (int i = 0; i < c.iterations; ++i) t->step();
+    std::vector<float> xyz, sigma(100);
+    for (int i = 0; i < 100; ++i) {
+      xyz.push_back(0.38f + 0.0024f * float(i));
+      xyz.push_back(0.01f * float(i % 11) - 0.05f);
+      xyz.push_back(0.125f);  // above the sphere (top at 0.1 m), below the box's top
+    }
+    t->density(xyz.data(), 100, sigma.data());
+    double mean = 0;
+    for (float s : sigma) mean += s;
+    return mean / 100;
+  };
+  const double without = airDensity(0), with = airDensity(1e-2);
+  EXPECT_LT(with, 0.75 * without) << "without " << without << " with " << with;
+}
+
+TEST(CpuTrainer, RefusesBadConfiguration) {
+  TrainerConfig c;
+  c.samples_per_batch = 10;
+  TrainingData d;
+  d.views.resize(1);
+  EXPECT_THROW(makeCpuTrainer(c, d, SceneBox{}), std::invalid_argument);
+  EXPECT_THROW(makeCpuTrainer(TrainerConfig{}, TrainingData{}, SceneBox{}), std::invalid_argument);
+  TrainerConfig s;
+  s.sparsity_weight = -1;
+  EXPECT_NE(s.validate().find("sparsity_weight"), std::string::npos);
+  s = TrainerConfig{};
+  s.exposure_learning_rate = 1;
+  EXPECT_NE(s.validate().find("exposure_learning_rate"), std::string::npos);
+}
+
+// --- bad datasets ------------------------------------------------------------------------------
+
+class BadDataset : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    // One folder per test: ctest runs these as separate processes at the same time.
+    const std::string test_name = ::testing::UnitTest::GetInstance()->current_test_info()->name();
+    scan_ = test::renderSphereScan("ngpmpc_bad_dataset_" + test_name, 3, 32, 24);
+    std::ifstream in(scan_);
+    original_ = nlohmann::json::parse(in);
+  }
+  // Writes a modified copy of transforms.json beside the images and loads it.
+  std::string loadError(const std::function<void(nlohmann::json&)>& edit) {
+    nlohmann::json j = original_;
+    edit(j);
+    const auto path = scan_.parent_path() / "edited.json";
+    std::ofstream(path) << j.dump();
+    try {
+      const ScanDataset d = readTransformsJson(path);
+      loadTrainingData(path, d);
+    } catch (const std::exception& e) {
+      return e.what();
+    }
+    return "";
+  }
+  std::filesystem::path scan_;
+  nlohmann::json original_;
+};
+
+TEST_F(BadDataset, MissingImageNamesFrameAndField) {
+  const std::string e =
+      loadError([](nlohmann::json& j) { j["frames"][1]["file_path"] = "images/nope.png"; });
+  EXPECT_NE(e.find("frames[1].file_path"), std::string::npos) << e;
+  EXPECT_NE(e.find("no such file"), std::string::npos) << e;
+}
+
+TEST_F(BadDataset, UnreadableImage) {
+  std::ofstream(scan_.parent_path() / "images" / "garbage.png") << "not an image";
+  const std::string e =
+      loadError([](nlohmann::json& j) { j["frames"][2]["file_path"] = "images/garbage.png"; });
+  EXPECT_NE(e.find("frames[2].file_path"), std::string::npos) << e;
+  EXPECT_NE(e.find("not a readable image"), std::string::npos) << e;
+}
+
+TEST_F(BadDataset, SizeMismatch) {
+  const std::string e = loadError([](nlohmann::json& j) { j["w"] = 40; });
+  EXPECT_NE(e.find("frames[0]"), std::string::npos) << e;
+  EXPECT_NE(e.find("32x24"), std::string::npos) << e;
+  EXPECT_NE(e.find("40x24"), std::string::npos) << e;
+}
+
+TEST_F(BadDataset, NonFiniteMatrix) {
+  const std::string e =
+      loadError([](nlohmann::json& j) { j["frames"][1]["transform_matrix"][0][3] = "nan"; });
+  EXPECT_NE(e.find("frames[1].transform_matrix"), std::string::npos) << e;
+  EXPECT_NE(e.find("finite"), std::string::npos) << e;
+}
+
+TEST_F(BadDataset, NonRigidMatrix) {
+  const std::string e =
+      loadError([](nlohmann::json& j) { j["frames"][0]["transform_matrix"][0][0] = 2.0; });
+  EXPECT_NE(e.find("frames[0].transform_matrix"), std::string::npos) << e;
+  EXPECT_NE(e.find("orthonormal"), std::string::npos) << e;
+}
+
+TEST_F(BadDataset, NoFrames) {
+  const std::string e = loadError([](nlohmann::json& j) { j["frames"] = nlohmann::json::array(); });
+  EXPECT_NE(e.find("frames"), std::string::npos) << e;
+  EXPECT_NE(e.find("non-empty"), std::string::npos) << e;
+}
+
+TEST_F(BadDataset, UnsupportedCameraModel) {
+  const std::string e = loadError([](nlohmann::json& j) { j["camera_model"] = "OPENCV_FISHEYE"; });
+  EXPECT_NE(e.find("camera_model"), std::string::npos) << e;
+  EXPECT_NE(e.find("OPENCV_FISHEYE"), std::string::npos) << e;
+}
+
+TEST_F(BadDataset, GoodDatasetLoads) {
+  EXPECT_EQ(loadError([](nlohmann::json&) {}), "");
+}
+
+}  // namespace
+}  // namespace ngpmpc::recon

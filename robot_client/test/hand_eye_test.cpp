@@ -1,0 +1,108 @@
+// Hand-eye calibration in simulation: rendered views of a ChArUco board on the table, the tool
+// poses forward kinematics would report, and a camera mounted slightly off its nominal place.
+// The calibration recovers the true mounting within 2 mm and 0.2 degrees.
+
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <fstream>
+
+#include "ngpmpc/robot/hand_eye.h"
+#include "ngpmpc/robot/scan_planner.h"
+#include "ngpmpc/sim/board_views.h"
+
+namespace fs = std::filesystem;
+using namespace ngpmpc;
+
+namespace {
+
+sim::BoardViewsOptions boardScene(int views) {
+  sim::BoardViewsOptions o;
+  o.views = views;
+  o.T_base_board.translation() = Eigen::Vector3d(0.35, -0.14, 0.0005);
+  // Face up: the board frame (x along the rows, y down the printed page) has its z into the table.
+  o.T_base_board.rotate(Eigen::AngleAxisd(10 * M_PI / 180, Eigen::Vector3d::UnitZ()));
+  o.T_base_board.rotate(Eigen::AngleAxisd(M_PI, Eigen::Vector3d::UnitX()));
+  // The true mounting: the nominal one off by (2.5, -1.5, 2) mm and 0.4 degrees.
+  o.T_tcp_camera_true = robot::ScanPlanOptions::defaultHandEye();
+  o.T_tcp_camera_true.translation() += Eigen::Vector3d(0.0025, -0.0015, 0.002);
+  o.T_tcp_camera_true.rotate(
+      Eigen::AngleAxisd(0.4 * M_PI / 180, Eigen::Vector3d(1, 2, -1).normalized()));
+  return o;
+}
+
+}  // namespace
+
+TEST(HandEye, RecoversTheTrueMountingFromRenderedBoardViews) {
+  const sim::BoardViewsOptions o = boardScene(20);
+  const std::vector<sim::BoardView> rendered = sim::renderBoardViews(o);
+  std::vector<robot::HandEyeView> views;
+  for (const auto& v : rendered) views.push_back({v.T_base_tcp, v.image});
+  const robot::HandEyeResult r = robot::calibrateHandEye(views, o.intrinsics, o.board);
+  const double error_mm =
+      1000 * (r.T_tcp_camera.translation() - o.T_tcp_camera_true.translation()).norm();
+  const double error_deg =
+      Eigen::AngleAxisd(r.T_tcp_camera.linear().transpose() * o.T_tcp_camera_true.linear())
+          .angle() *
+      180 / M_PI;
+  std::printf("hand-eye: %d views used, error %.3f mm / %.4f deg, residual %.3f mm / %.4f deg\n",
+              r.views_used, error_mm, error_deg, r.residual_mm, r.residual_deg);
+  EXPECT_GE(r.views_used, 15);
+  EXPECT_LT(error_mm, 2.0);
+  EXPECT_LT(error_deg, 0.2);
+  EXPECT_LT(r.residual_mm, 2.0);
+  EXPECT_LT(1000 * (r.T_base_board.translation() - o.T_base_board.translation()).norm(), 3.0);
+  // The nominal mounting is measurably off: the calibration changed something.
+  EXPECT_GT(
+      1000 * (robot::ScanPlanOptions::defaultHandEye().translation() - r.T_tcp_camera.translation())
+                 .norm(),
+      2.0);
+}
+
+TEST(HandEye, TooFewBoardViewsIsAnError) {
+  const sim::BoardViewsOptions o = boardScene(2);
+  std::vector<robot::HandEyeView> views;
+  for (const auto& v : sim::renderBoardViews(o)) views.push_back({v.T_base_tcp, v.image});
+  views.push_back({Eigen::Isometry3d::Identity(), cv::Mat(480, 640, CV_8UC1, cv::Scalar(90))});
+  try {
+    robot::calibrateHandEye(views, o.intrinsics, o.board);
+    FAIL() << "calibrated from 2 views";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("found in 2 of 3 views; at least 3"), std::string::npos)
+        << e.what();
+  }
+}
+
+TEST(HandEye, ConfigEntryRoundTripAndErrors) {
+  const fs::path dir = fs::temp_directory_path() / ("ngpmpc_hand_eye_" + std::to_string(getpid()));
+  fs::create_directories(dir);
+  robot::HandEyeResult r;
+  r.T_tcp_camera.translation() = Eigen::Vector3d(0.051, -0.002, -0.049);
+  r.T_tcp_camera.rotate(Eigen::AngleAxisd(0.01, Eigen::Vector3d::UnitY()));
+  r.views_used = 12;
+  robot::saveHandEye(dir / "cameras.yaml", "panda", "wrist", r);
+  const Eigen::Isometry3d back = robot::loadHandEye(dir / "cameras.yaml", "wrist");
+  EXPECT_LT((back.matrix() - r.T_tcp_camera.matrix()).cwiseAbs().maxCoeff(), 1e-12);
+  // The bundled entry loads and is the nominal mounting.
+  const Eigen::Isometry3d nominal = robot::loadHandEye(
+      std::string(NGPMPC_SOURCE_DIR) + "/model/robots/panda/cameras.yaml", "wrist");
+  EXPECT_LT(
+      (nominal.matrix() - robot::ScanPlanOptions::defaultHandEye().matrix()).cwiseAbs().maxCoeff(),
+      1e-12);
+  try {
+    robot::loadHandEye(dir / "cameras.yaml", "side");
+    FAIL();
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("no camera 'side'"), std::string::npos);
+  }
+  std::ofstream(dir / "bad.yaml") << "cameras:\n  wrist:\n    T_tcp_camera:\n      "
+                                     "translation_m: [0, 0]\n";
+  try {
+    robot::loadHandEye(dir / "bad.yaml", "wrist");
+    FAIL();
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("translation_m (3) and quaternion_xyzw (4)"),
+              std::string::npos);
+  }
+  fs::remove_all(dir);
+}

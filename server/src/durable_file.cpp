@@ -1,0 +1,73 @@
+#include "ngpmpc/server/durable_file.h"
+
+#include <fcntl.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <cerrno>
+#include <cstring>
+#include <fstream>
+
+#include "ngpmpc/server/frame_validation.h"
+
+namespace ngpmpc::server {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+[[noreturn]] void internal(const std::string& what) { throw ServiceError(Code::kInternal, what); }
+
+std::atomic<uint64_t> g_temp_counter{0};
+
+}  // namespace
+
+void writeAll(int fd, std::string_view bytes, const fs::path& path) {
+  size_t at = 0;
+  while (at < bytes.size()) {
+    const ssize_t n = ::write(fd, bytes.data() + at, bytes.size() - at);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) internal("store: write " + path.string() + ": " + std::strerror(errno));
+    at += size_t(n);
+  }
+}
+
+std::string readAll(const fs::path& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) internal("store: cannot read " + path.string());
+  return std::string(std::istreambuf_iterator<char>(in), {});
+}
+
+void syncDirectory(const fs::path& dir) {
+  const int fd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+  if (fd < 0) internal("store: open " + dir.string() + ": " + std::strerror(errno));
+  const int rc = ::fsync(fd);
+  const int err = errno;
+  ::close(fd);
+  if (rc != 0) internal("store: fsync " + dir.string() + ": " + std::strerror(err));
+}
+
+void writeFileDurably(const fs::path& path, std::string_view bytes) {
+  const fs::path temp =
+      path.parent_path() / (".tmp-" + std::to_string(::getpid()) + "-" +
+                            std::to_string(g_temp_counter++) + "-" + path.filename().string());
+  const int fd = ::open(temp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+  if (fd < 0) internal("store: create " + temp.string() + ": " + std::strerror(errno));
+  try {
+    writeAll(fd, bytes, temp);
+    if (::fsync(fd) != 0) internal("store: fsync " + temp.string() + ": " + std::strerror(errno));
+  } catch (...) {
+    ::close(fd);
+    ::unlink(temp.c_str());
+    throw;
+  }
+  ::close(fd);
+  if (::rename(temp.c_str(), path.c_str()) != 0) {
+    const int err = errno;
+    ::unlink(temp.c_str());
+    internal("store: rename to " + path.string() + ": " + std::strerror(err));
+  }
+  syncDirectory(path.parent_path());
+}
+
+}  // namespace ngpmpc::server
