@@ -34,6 +34,10 @@ void addParameterFlags(CLI::App* cmd, std::span<const Parameter<Options>> table,
                 ->default_str(choice.labels.at(size_t(choice.get(options))));
           } else if constexpr (std::is_same_v<M, bool Options::*>) {
             cmd->add_option(p.flag, options.*m, help)->capture_default_str();
+          } else if constexpr (std::is_same_v<M, int Options::*>) {
+            cmd->add_option(p.flag, options.*m, help)
+                ->check(CLI::Range(int64_t(p.lo), int64_t(p.hi)))
+                ->capture_default_str();
           } else {
             cmd->add_option(p.flag, options.*m, help)
                 ->check(CLI::Range(p.lo, p.hi))
