@@ -91,12 +91,16 @@ function(ngpmpc_check_layers)
     file(WRITE ${bad}/pb.cpp "#include \"reconstruction.pb.h\"\n")
     file(WRITE ${bad}/manifest_up.txt "common|${bad}/up.cpp\n")
     file(WRITE ${bad}/manifest_pb.txt "bus|${bad}/pb.cpp\n")
+    # Each must fail with the error that names the offending include, not for any reason.
+    set(expect_up "layering error: [^\n]*/up.cpp: layer 'common' includes layer 'server'")
+    set(expect_pb "layering error: [^\n]*/pb.cpp: layer 'bus' includes layer 'proto'")
     foreach(kind up pb)
       add_test(NAME Layers.CheckRejects_${kind}
                COMMAND ${CMAKE_COMMAND} -DMANIFEST=${bad}/manifest_${kind}.txt
                        -DRULES=${PROJECT_BINARY_DIR}/layers/rules.txt
                        -P ${PROJECT_SOURCE_DIR}/cmake/check_layers.cmake)
-      set_tests_properties(Layers.CheckRejects_${kind} PROPERTIES LABELS unit WILL_FAIL TRUE)
+      set_tests_properties(Layers.CheckRejects_${kind} PROPERTIES LABELS unit
+                           PASS_REGULAR_EXPRESSION "${expect_${kind}}")
     endforeach()
     set_tests_properties(Layers.NoUpwardInclude PROPERTIES LABELS unit)
   endif()

@@ -3,18 +3,7 @@
 namespace ngpmpc::recon::cpu {
 
 OccupancyGrid::OccupancyGrid(const TrainerConfig& config, const SceneBox& box)
-    : cascades_(config.cascades),
-      grid_(config.occupancy_resolution),
-      near_m_(config.near_m),
-      start_at_foreground_(config.start_at_foreground),
-      cone_angle_(config.cone_angle),
-      outer_step_cells_(config.outer_step_cells),
-      cells_per_update_(config.occupancy_cells_per_update),
-      seed_(config.seed),
-      decay_(config.occupancy_decay),
-      opacity_(config.occupancy_opacity),
-      warmup_fraction_(config.occupancy_warmup_fraction),
-      iterations_(config.iterations) {
+    : config_(config), grid_(config.occupancy_resolution) {
   half0_ = float(0.5 * box.side_m);
   centre_ = (box.min_m + Eigen::Vector3d::Constant(half0_)).cast<float>();
   dt0_ = float(std::sqrt(3.0) / 1024.0 * box.side_m);
@@ -33,8 +22,8 @@ OccupancyGrid::OccupancyGrid(const TrainerConfig& config, const SceneBox& box)
 
 void OccupancyGrid::update(bool full, int iteration, const DensityFunction& evaluate) {
   const int64_t g3 = int64_t(grid_) * grid_ * grid_;
-  const int64_t cells = int64_t(cascades_) * g3;
-  Rng rng(seed_ * 7 + uint64_t(iteration) * 1315423911ull);
+  const int64_t cells = int64_t(config_.cascades) * g3;
+  Rng rng(config_.seed * 7 + uint64_t(iteration) * 1315423911ull);
   // Cells that lie inside a finer cascade are never marched in this cascade: skip them.
   auto used = [&](int64_t cell) {
     const int c = int(cell / g3);
@@ -51,7 +40,7 @@ void OccupancyGrid::update(bool full, int iteration, const DensityFunction& eval
     for (int64_t cell = 0; cell < cells; ++cell)
       if (used(cell)) cells_[m++] = cell;
   } else {
-    const int64_t u = cells_per_update_;
+    const int64_t u = config_.occupancy_cells_per_update;
     for (int64_t i = 0; i < u; ++i) {
       const int64_t cell = int64_t(rng.next() % uint64_t(cells));
       if (used(cell)) cells_[m++] = cell;
@@ -73,7 +62,7 @@ void OccupancyGrid::update(bool full, int iteration, const DensityFunction& eval
     toUnit(p, &unit_[3 * i]);
   }
   evaluate(unit_.data(), m, sigma_.data());
-  const float decay = float(decay_);
+  const float decay = float(config_.occupancy_decay);
   for (float& v : density_) v *= decay;
   for (int64_t i = 0; i < m; ++i) {
     float& v = density_[cells_[i]];
@@ -86,10 +75,10 @@ void OccupancyGrid::update(bool full, int iteration, const DensityFunction& eval
   // threshold (steps grow about twofold per cascade). The mean density caps the threshold, as in
   // instant-ngp: without the cap a field that has not yet found its surfaces empties the grid
   // and never recovers (measured: the sphere scan trained to nothing).
-  const float thr = std::min(float(opacity_ / dt0_), float(mean));
+  const float thr = std::min(float(config_.occupancy_opacity / dt0_), float(mean));
   // While warming up nothing is skipped: a cell whose density has not moved yet would otherwise
   // fall under the mean as soon as anything else grows, and never be trained again.
-  const int warm = int(warmup_fraction_ * iterations_);
+  const int warm = int(config_.occupancy_warmup_fraction * config_.iterations);
   occupied_.clear();
   int64_t occupied0 = 0;
   for (int64_t cell = 0; cell < cells; ++cell) {

@@ -31,7 +31,6 @@ class OccupancyGrid {
   double occupiedShare() const { return occupied_share_; }
   /// The foreground step: sqrt(3) / 1024 of the scene cube's side.
   float minStep() const { return dt0_; }
-  float sideM() const { return 2 * half0_; }
 
   // Encoding coordinates: the foreground cube maps to [0.25, 0.75]^3 linearly, the space
   // around it is contracted into the rest of the unit cube (mip-NeRF 360's contraction in the
@@ -50,8 +49,8 @@ class OccupancyGrid {
   // between a camera and the cube is not modelled (it is where floaters in front of each camera
   // would grow). A ray that misses the cube starts where it passes closest to the cube's centre.
   float rayStart(const float* o, const float* d) const {
-    const float near = float(near_m_);
-    if (!start_at_foreground_) return near;
+    const float near = float(config_.near_m);
+    if (!config_.start_at_foreground) return near;
     float t_in, t_out;
     cubeInterval(o, d, centre_, half0_, &t_in, &t_out);
     if (t_in <= t_out && t_out > 0) return std::max(near, t_in);
@@ -97,7 +96,7 @@ class OccupancyGrid {
     float t = t_start;
     {
       float t_in, t_out;
-      cubeInterval(o, d, centre_, std::ldexp(half0_, cascades_ - 1), &t_in, &t_out);
+      cubeInterval(o, d, centre_, std::ldexp(half0_, config_.cascades - 1), &t_in, &t_out);
       if (t_in > t_out || t_out < t) {
         if (foreground) *foreground = 0;
         return 0;
@@ -113,16 +112,16 @@ class OccupancyGrid {
     for (int guard = 0; n < max && guard < 1 << 16; ++guard) {
       const float p[3] = {o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]};
       const int c = cascadeOf(p);
-      if (c >= cascades_) break;
+      if (c >= config_.cascades) break;
       const int64_t cell = cellOf(p, c);
       const float half = std::ldexp(half0_, c), cell_size = 2 * half / grid_;
       if (bits_[cell]) {
         // Outside the foreground cube the geometry only has to absorb the background's
         // appearance: about one sample per occupancy cell.
-        const float lower = std::max(dt_min, cell_size * float(outer_step_cells_));
-        const float dt =
-            c == 0 ? dt_min
-                   : std::clamp(t * float(cone_angle_), lower, std::max(lower, cell_size * sqrt3));
+        const float lower = std::max(dt_min, cell_size * float(config_.outer_step_cells));
+        const float dt = c == 0 ? dt_min
+                                : std::clamp(t * float(config_.cone_angle), lower,
+                                             std::max(lower, cell_size * sqrt3));
         if constexpr (kWrite) {
           toUnit(p, &unit[3 * n]);
           t_out[n] = t;
@@ -154,16 +153,10 @@ class OccupancyGrid {
   }
 
  private:
-  int cascades_, grid_;
+  TrainerConfig config_;
+  int grid_;  ///< cells per side: config_.occupancy_resolution
   float dt0_, half0_;
   Eigen::Vector3f centre_;
-  double near_m_;
-  bool start_at_foreground_;
-  double cone_angle_, outer_step_cells_;
-  int64_t cells_per_update_;
-  uint64_t seed_;
-  double decay_, opacity_, warmup_fraction_;
-  int iterations_;
   std::vector<float> density_;
   std::vector<uint8_t> bits_;
   std::vector<int64_t> occupied_;
