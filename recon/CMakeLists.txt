@@ -27,6 +27,9 @@ target_link_libraries(ngpmpc_recon
   PUBLIC ngpmpc_common Eigen3::Eigen nlohmann_json::nlohmann_json opencv_core
   PRIVATE TBB::tbb OpenVDB::openvdb opencv_imgcodecs opencv_imgproc)
 ngpmpc_target_defaults(ngpmpc_recon)
+# No code here reads errno after a math function, and with errno set by std::sqrt the trainer's
+# per-entry loops (sparse Adam) stay scalar: with this flag they compile to vector square roots.
+target_compile_options(ngpmpc_recon PRIVATE -fno-math-errno)
 ngpmpc_layer(ngpmpc_recon recon)
 
 if(NGPMPC_BUILD_TESTS)

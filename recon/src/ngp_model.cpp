@@ -41,11 +41,34 @@ HashEncoding::HashEncoding(const HashEncodingConfig& c, uint64_t seed)
   for (float& p : params_) p = init(rng);
 }
 
-// Calls visit(entry index within the level, trilinear weight, d weight / d position (3), corner
-// bits) for the 8 corners around p.
-template <typename Visit>
-inline void HashEncoding::corners(int level, const float* p, Visit&& visit) const {
-  const float res = float(resolution_[level]);
+// Samples are processed in groups: first every corner index and weight of a group (pure
+// arithmetic), with a prefetch of each corner's table row, then the gathers. The corners of the
+// next group are computed before the current group is gathered, so that its rows have a whole
+// group's work to arrive in, and the memory system fetches many rows at once instead of one
+// sample's eight at a time. The kernels are instantiated for 1, 2, 4 and 8 features per level,
+// so that the feature loops unroll into vector operations; kF = 0 takes the count at run time.
+namespace {
+constexpr int kGroup = 16;
+struct CornerGroup {
+  uint32_t index[kGroup][8];
+  float weight[kGroup][8];
+  float dw[kGroup][8][3];
+};
+
+// One level's geometry as the corner computation needs it.
+struct LevelGrid {
+  float res;
+  uint32_t side;  // res + 2: the dense index range per axis
+  bool dense;
+  uint64_t size;  // entries (a power of two when hashed)
+};
+
+// Writes the entry index within the level and the trilinear weight of the 8 corners around p
+// into slot q of g, and with kGrad also d weight / d position. Indices are 32-bit: a level
+// holds at most 2^26 entries, and the hash's low bits are those of the 64-bit products.
+template <bool kGrad>
+inline void corners(const LevelGrid& lv, const float* p, CornerGroup& g, int q) {
+  const float res = lv.res;
   float f[3];
   int64_t base[3];
   for (int a = 0; a < 3; ++a) {
@@ -54,44 +77,40 @@ inline void HashEncoding::corners(int level, const float* p, Visit&& visit) cons
     f[a] = pos - fl;
     base[a] = int64_t(fl);
   }
-  const int64_t side = int64_t(res) + 2;
-  const bool dense = dense_[level];
-  const int64_t size = size_[level];
+  const int64_t side = lv.side;
   const bool in_range = base[0] >= 0 && base[1] >= 0 && base[2] >= 0 && base[0] + 1 < side &&
                         base[1] + 1 < side && base[2] + 1 < side;
-  for (int c = 0; c < 8; ++c) {
-    const int64_t i = base[0] + (c & 1), j = base[1] + ((c >> 1) & 1), k = base[2] + (c >> 2);
-    int64_t index;
-    if (dense && in_range) {
-      index = (i * side + j) * side + k;
-    } else {
+  if (lv.dense && in_range) {
+    const uint32_t s = lv.side,
+                   b = (uint32_t(base[0]) * s + uint32_t(base[1])) * s + uint32_t(base[2]);
+    for (int c = 0; c < 8; ++c) g.index[q][c] = b + (c & 1) * s * s + ((c >> 1) & 1) * s + (c >> 2);
+  } else if (!lv.dense) {
+    const uint32_t mask = uint32_t(lv.size - 1);
+    const uint32_t hi[2] = {uint32_t(base[0]), uint32_t(base[0] + 1)};
+    const uint32_t hj[2] = {uint32_t(base[1]) * 2654435761u, uint32_t(base[1] + 1) * 2654435761u};
+    const uint32_t hk[2] = {uint32_t(base[2]) * 805459861u, uint32_t(base[2] + 1) * 805459861u};
+    for (int c = 0; c < 8; ++c) g.index[q][c] = (hi[c & 1] ^ hj[(c >> 1) & 1] ^ hk[c >> 2]) & mask;
+  } else {
+    // A dense level's corners outside its grid (points outside the unit cube) wrap by the
+    // hash modulo the level's size.
+    for (int c = 0; c < 8; ++c) {
+      const int64_t i = base[0] + (c & 1), j = base[1] + ((c >> 1) & 1), k = base[2] + (c >> 2);
       const uint64_t h = uint64_t(i) ^ (uint64_t(j) * 2654435761ull) ^ (uint64_t(k) * 805459861ull);
-      // Hashed levels have a power-of-two size; only a dense level's out-of-range corners
-      // (points outside the unit cube) need the division.
-      index = dense ? int64_t(h % uint64_t(size)) : int64_t(h & uint64_t(size - 1));
+      g.index[q][c] = uint32_t(h % lv.size);
     }
+  }
+  for (int c = 0; c < 8; ++c) {
     const float wx = (c & 1) ? f[0] : 1 - f[0];
     const float wy = ((c >> 1) & 1) ? f[1] : 1 - f[1];
     const float wz = (c >> 2) ? f[2] : 1 - f[2];
-    const float dw[3] = {((c & 1) ? 1.f : -1.f) * wy * wz * res,
-                         (((c >> 1) & 1) ? 1.f : -1.f) * wx * wz * res,
-                         ((c >> 2) ? 1.f : -1.f) * wx * wy * res};
-    visit(index, wx * wy * wz, dw);
+    g.weight[q][c] = wx * wy * wz;
+    if constexpr (kGrad) {
+      g.dw[q][c][0] = ((c & 1) ? 1.f : -1.f) * wy * wz * res;
+      g.dw[q][c][1] = (((c >> 1) & 1) ? 1.f : -1.f) * wx * wz * res;
+      g.dw[q][c][2] = ((c >> 2) ? 1.f : -1.f) * wx * wy * res;
+    }
   }
 }
-
-// Samples are processed in groups: first every corner index and weight of a group (pure
-// arithmetic), with a prefetch of each corner's table row, then the gathers. The corners of the
-// next group are computed before the current group is gathered, so that its rows have a whole
-// group's work to arrive in, and the memory system fetches many rows at once instead of one
-// sample's eight at a time.
-namespace {
-constexpr int kGroup = 16;
-struct CornerGroup {
-  int64_t index[kGroup][8];
-  float weight[kGroup][8];
-  float dw[kGroup][8][3];
-};
 
 // Runs prepare(first sample, samples, group) for each group of n samples one group ahead of
 // gather(first sample, samples, group).
@@ -105,27 +124,22 @@ void pipelinedGroups(int64_t n, Prepare&& prepare, Gather&& gather) {
     gather(s0, size(s0), groups[b]);
   }
 }
-}  // namespace
 
-void HashEncoding::forwardLevel(int level, const float* xyz, int64_t n, float* out) const {
-  const int dims = outputDims(), F = features_;
-  const float* table = params_.data() + offset_[level] * F;
+template <int kF>
+void encodeLevel(const LevelGrid& lv, const float* table, int features, int dims, int level,
+                 const float* xyz, int64_t n, float* out) {
+  const int F = kF > 0 ? kF : features;
   auto prepare = [&](int64_t s0, int m, CornerGroup& g) {
     for (int q = 0; q < m; ++q) {
-      int c = 0;
-      corners(level, xyz + 3 * (s0 + q), [&](int64_t index, float w, const float*) {
-        g.index[q][c] = index;
-        g.weight[q][c] = w;
-        __builtin_prefetch(table + index * F);
-        ++c;
-      });
+      corners<false>(lv, xyz + 3 * (s0 + q), g, q);
+      for (int c = 0; c < 8; ++c) __builtin_prefetch(table + size_t(g.index[q][c]) * F);
     }
   };
   pipelinedGroups(n, prepare, [&](int64_t s0, int m, const CornerGroup& g) {
     for (int q = 0; q < m; ++q) {
       float acc[8] = {0, 0, 0, 0, 0, 0, 0, 0};
       for (int c = 0; c < 8; ++c) {
-        const float* e = table + g.index[q][c] * F;
+        const float* e = table + size_t(g.index[q][c]) * F;
         const float w = g.weight[q][c];
         for (int f = 0; f < F; ++f) acc[f] += w * e[f];
       }
@@ -135,46 +149,91 @@ void HashEncoding::forwardLevel(int level, const float* xyz, int64_t n, float* o
   });
 }
 
-void HashEncoding::backwardLevel(int level, const float* xyz, int64_t n, const float* d_out,
-                                 float* grad, uint64_t* touched_bits, float* d_xyz) const {
-  const int dims = outputDims(), F = features_;
-  const int64_t off = offset_[level];
-  const float* table = params_.data() + off * F;
-  float* grad_level = grad + off * F;
+template <int kF>
+void encodeLevelBackward(const LevelGrid& lv, const float* table, float* grad_level, int features,
+                         int dims, int level, const float* xyz, int64_t n, const float* d_out,
+                         uint64_t* touched_bits, float* d_xyz) {
+  const int F = kF > 0 ? kF : features;
   auto prepare = [&](int64_t s0, int m, CornerGroup& g) {
     for (int q = 0; q < m; ++q) {
-      int c = 0;
-      corners(level, xyz + 3 * (s0 + q), [&](int64_t index, float w, const float* dw) {
-        g.index[q][c] = index;
-        g.weight[q][c] = w;
-        for (int a = 0; a < 3; ++a) g.dw[q][c][a] = dw[a];
-        __builtin_prefetch(grad_level + index * F, 1);
-        if (d_xyz) __builtin_prefetch(table + index * F);
-        ++c;
-      });
+      if (d_xyz)
+        corners<true>(lv, xyz + 3 * (s0 + q), g, q);
+      else
+        corners<false>(lv, xyz + 3 * (s0 + q), g, q);
+      for (int c = 0; c < 8; ++c) {
+        const size_t row = size_t(g.index[q][c]) * F;
+        __builtin_prefetch(grad_level + row, 1);
+        if (d_xyz) __builtin_prefetch(table + row);
+      }
     }
   };
   pipelinedGroups(n, prepare, [&](int64_t s0, int m, const CornerGroup& g) {
     for (int q = 0; q < m; ++q) {
       const int64_t s = s0 + q;
       const float* go = d_out + s * dims + level * F;
+      float gof[8];
+      for (int f = 0; f < F; ++f) gof[f] = go[f];
       float dp[3] = {0, 0, 0};
       for (int c = 0; c < 8; ++c) {
-        const int64_t index = g.index[q][c];
-        float* ge = grad_level + index * F;
+        const uint32_t index = g.index[q][c];
+        float* ge = grad_level + size_t(index) * F;
         touched_bits[index >> 6] |= uint64_t(1) << (index & 63);
         const float w = g.weight[q][c];
-        for (int f = 0; f < F; ++f) ge[f] += w * go[f];
+        for (int f = 0; f < F; ++f) ge[f] += w * gof[f];
         if (d_xyz) {
-          const float* e = table + index * F;
+          const float* e = table + size_t(index) * F;
           float dot = 0;
-          for (int f = 0; f < F; ++f) dot += go[f] * e[f];
+          for (int f = 0; f < F; ++f) dot += gof[f] * e[f];
           for (int a = 0; a < 3; ++a) dp[a] += dot * g.dw[q][c][a];
         }
       }
       if (d_xyz)
         for (int a = 0; a < 3; ++a) d_xyz[3 * s + a] = dp[a];
     }
+  });
+}
+
+// Calls kernel.template operator()<kF>() with kF the compile-time feature count when it is one
+// of the instantiated ones, else kF = 0.
+template <typename Kernel>
+void byFeatures(int features, Kernel&& kernel) {
+  switch (features) {
+    case 1:
+      kernel.template operator()<1>();
+      break;
+    case 2:
+      kernel.template operator()<2>();
+      break;
+    case 4:
+      kernel.template operator()<4>();
+      break;
+    case 8:
+      kernel.template operator()<8>();
+      break;
+    default:
+      kernel.template operator()<0>();
+      break;
+  }
+}
+}  // namespace
+
+void HashEncoding::forwardLevel(int level, const float* xyz, int64_t n, float* out) const {
+  const LevelGrid lv{float(resolution_[level]), uint32_t(resolution_[level]) + 2,
+                     bool(dense_[level]), uint64_t(size_[level])};
+  const float* table = params_.data() + offset_[level] * features_;
+  byFeatures(features_, [&]<int kF>() {
+    encodeLevel<kF>(lv, table, features_, outputDims(), level, xyz, n, out);
+  });
+}
+
+void HashEncoding::backwardLevel(int level, const float* xyz, int64_t n, const float* d_out,
+                                 float* grad, uint64_t* touched_bits, float* d_xyz) const {
+  const LevelGrid lv{float(resolution_[level]), uint32_t(resolution_[level]) + 2,
+                     bool(dense_[level]), uint64_t(size_[level])};
+  const int64_t off = offset_[level] * features_;
+  byFeatures(features_, [&]<int kF>() {
+    encodeLevelBackward<kF>(lv, params_.data() + off, grad + off, features_, outputDims(), level,
+                            xyz, n, d_out, touched_bits, d_xyz);
   });
 }
 
@@ -402,30 +461,34 @@ void SparseAdam::update(float* p, float* g, uint64_t* touched_bits, int64_t leve
   const float c1 = float(1 - std::pow(c.beta1, double(step)));
   const float c2 = float(1 - std::pow(c.beta2, double(step)));
   const float rate = float(lr), eps = float(c.epsilon);
-  const int F = features_;
   // The entries in index order, one word of the bit set at a time: the moments, parameters and
   // gradients are read as forward streams, which the hardware prefetches.
   const int64_t words = (level_entries + 63) / 64;
-  for (int64_t w = 0; w < words; ++w) {
-    uint64_t bits = touched_bits[w];
-    if (!bits) continue;
-    touched_bits[w] = 0;
-    while (bits) {
-      const int64_t e = entry_offset + w * 64 + __builtin_ctzll(bits);
-      bits &= bits - 1;
-      const uint32_t k = std::min<uint32_t>(step - last_[e], kDecayTable - 1);
-      last_[e] = step;
-      const float d1 = decay1_[k], d2 = decay2_[k];
-      for (int f = 0; f < F; ++f) {
-        const int64_t i = e * F + f;
-        const float gi = g[i];
-        g[i] = 0;  // the gradient buffer is all zeros between steps
-        m_[i] = d1 * m_[i] + (1 - b1) * gi;
-        v_[i] = d2 * v_[i] + (1 - b2) * gi * gi;
-        p[i] -= rate * (m_[i] / c1) / (std::sqrt(v_[i] / c2) + eps);
+  byFeatures(features_, [&]<int kF>() {
+    const int F = kF > 0 ? kF : features_;
+    float* m = m_.data();
+    float* v = v_.data();
+    for (int64_t w = 0; w < words; ++w) {
+      uint64_t bits = touched_bits[w];
+      if (!bits) continue;
+      touched_bits[w] = 0;
+      while (bits) {
+        const int64_t e = entry_offset + w * 64 + __builtin_ctzll(bits);
+        bits &= bits - 1;
+        const uint32_t k = std::min<uint32_t>(step - last_[e], kDecayTable - 1);
+        last_[e] = step;
+        const float d1 = decay1_[k], d2 = decay2_[k];
+        // One entry's features as one short vector.
+        using Row = Eigen::Array<float, (kF > 0 ? kF : Eigen::Dynamic), 1>;
+        Eigen::Map<Row> pe(p + e * F, F), ge(g + e * F, F), me(m + e * F, F), ve(v + e * F, F);
+        const Row gi = ge;
+        ge.setZero();  // the gradient buffer is all zeros between steps
+        me = d1 * me + (1 - b1) * gi;
+        ve = d2 * ve + (1 - b2) * gi.square();
+        pe -= rate * (me / c1) / ((ve / c2).sqrt() + eps);
       }
     }
-  }
+  });
 }
 
 }  // namespace ngpmpc::recon

@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <cmath>
 #include <fstream>
+#include <limits>
 #include <random>
 
 #include "ngp_test_util.h"
@@ -15,10 +16,10 @@
 namespace ngpmpc::recon {
 namespace {
 
-HashEncodingConfig smallHash() {
+HashEncodingConfig smallHash(int features = 2) {
   HashEncodingConfig c;
   c.levels = 6;
-  c.features_per_level = 2;
+  c.features_per_level = features;
   c.log2_table_size = 10;  // levels above 8 cells are hashed
   c.base_resolution = 3;
   c.finest_resolution = 40;
@@ -33,8 +34,11 @@ double encodingLoss(const HashEncoding& e, const std::vector<float>& xyz, const 
   return double((enc.array() * weight.array()).sum());
 }
 
-TEST(HashEncoding, GradientsMatchFiniteDifferences) {
-  HashEncoding e(smallHash(), 3);
+// Every feature count the kernels are compiled for (1, 2, 4, 8) and one taken at run time (3).
+class HashEncodingGradients : public ::testing::TestWithParam<int> {};
+
+TEST_P(HashEncodingGradients, MatchFiniteDifferences) {
+  HashEncoding e(smallHash(GetParam()), 3);
   std::mt19937 rng(1);
   std::uniform_real_distribution<float> u(0.02f, 0.98f), g(-1.f, 1.f);
   for (float& p : e.parameters()) p = g(rng);  // large enough for the position gradient
@@ -82,7 +86,10 @@ TEST(HashEncoding, GradientsMatchFiniteDifferences) {
     ++checked;
   }
   EXPECT_GT(checked, 100);
-  // Positions: trilinear interpolation is smooth inside a cell; a small step stays inside.
+  // Positions: trilinear interpolation is smooth inside a cell, and a small step stays inside it
+  // on at least one side. A point within h of a cell face of some level sits on a kink, where
+  // the gradient is its own cell's one-sided difference.
+  const double here = encodingLoss(e, xyz, weight);
   for (int i = 0; i < 3 * n; i += 5) {
     const float keep = xyz[i];
     const float h = 1e-4f;
@@ -91,13 +98,19 @@ TEST(HashEncoding, GradientsMatchFiniteDifferences) {
     xyz[i] = keep - h;
     const double down = encodingLoss(e, xyz, weight);
     xyz[i] = keep;
-    const double fd = (up - down) / (2 * h);
+    double best = std::numeric_limits<double>::infinity(), fd = 0;
+    for (const double d : {(up - down) / (2 * h), (up - here) / h, (here - down) / h})
+      if (std::abs(d - d_xyz_total[i]) < best) best = std::abs(d - d_xyz_total[i]), fd = d;
     EXPECT_NEAR(d_xyz_total[i], fd, 0.02 * std::max(1.0, std::abs(fd))) << "coordinate " << i;
   }
 }
 
-TEST(SparseAdam, MatchesDenseAdamWhenEveryEntryIsTouched) {
-  const int entries = 64, F = 2;
+INSTANTIATE_TEST_SUITE_P(FeatureCounts, HashEncodingGradients, ::testing::Values(1, 2, 3, 4, 8));
+
+class SparseAdamFeatures : public ::testing::TestWithParam<int> {};
+
+TEST_P(SparseAdamFeatures, MatchesDenseAdamWhenEveryEntryIsTouched) {
+  const int entries = 64, F = GetParam();
   std::vector<float> dense(entries * F, 0.5f), sparse = dense, grad(entries * F);
   DenseAdam d(entries * F);
   SparseAdam s(entries, F);
@@ -117,6 +130,8 @@ TEST(SparseAdam, MatchesDenseAdamWhenEveryEntryIsTouched) {
   }
   for (int i = 0; i < entries * F; ++i) EXPECT_NEAR(sparse[i], dense[i], 1e-5) << i;
 }
+
+INSTANTIATE_TEST_SUITE_P(FeatureCounts, SparseAdamFeatures, ::testing::Values(1, 2, 3, 4, 8));
 
 // Entries marked in three different words of the bit set, one of them the last, part-used
 // word: only they move (each as dense Adam would move it alone), their gradients are zeroed, and

@@ -2,8 +2,8 @@
 // The CPU implementation of RadianceFieldTrainer (trainer.h): instant-NGP's training loop
 // restructured for two to a few dozen cores.
 //
-// One step: draw rays, march them through the occupancy grid (count, then fill, so that the
-// batch holds at most samples_per_batch samples), encode every sample (level by level, so one
+// One step: draw rays, march them through the occupancy grid (each chunk of rays into its own
+// arena, then copied into the batch up to its samples_per_batch samples), encode every sample (level by level, so one
 // level's table stays in cache), run the density MLP on all samples, composite densities to find
 // where each ray's transmittance falls below the stop, keep only the samples before that
 // ("compaction"), run the colour MLP on those, composite, and backpropagate through both MLPs,

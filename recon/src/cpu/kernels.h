@@ -12,7 +12,8 @@
 
 namespace ngpmpc::recon::cpu {
 
-constexpr int kBlock = 256;  // samples per MLP block: Eigen's GEMM buffers stay on the stack
+constexpr int kBlock = 256;      // samples per MLP block: Eigen's GEMM buffers stay on the stack
+constexpr int kMarchChunk = 64;  // rays marched into one arena (ray_batch.h)
 constexpr float kMaxLogDensity = 15.f;
 
 inline uint64_t mix(uint64_t x) {

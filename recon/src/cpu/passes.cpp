@@ -12,25 +12,31 @@ namespace ngpmpc::recon::cpu {
 
 int64_t CpuTrainer::marchBatch(RayBatch& b, int64_t rays, int64_t max, float dt_min,
                                int64_t target) const {
-  parallelFor(
-      rays,
-      [&](int64_t r) {
-        float step = dt_min;
-        int64_t fg = 0;
-        int64_t n = occupancy_.march<false>(&b.origin[3 * r], &b.dir[3 * r], b.t_start[r], max,
-                                            step, nullptr, nullptr, nullptr, &fg);
-        // A ray through much occupied foreground takes longer steps there, so that it holds
-        // about `target` foreground samples: early in training (while the occupancy grid is
-        // still mostly full) a batch then holds many more rays, which is what clears empty space.
-        for (int round = 0; round < 3 && target > 0 && fg > target + target / 4; ++round) {
-          step *= float(fg) / float(target);
-          n = occupancy_.march<false>(&b.origin[3 * r], &b.dir[3 * r], b.t_start[r], max, step,
-                                      nullptr, nullptr, nullptr, &fg);
-        }
-        b.count[r] = n;
-        b.step[r] = step;
-      },
-      64);
+  // Each chunk of rays marches into its own arena, so that a ray is marched once at its final
+  // step instead of counted first and written after; the arenas are then copied into the batch.
+  const int64_t chunks = (rays + kMarchChunk - 1) / kMarchChunk;
+  if (int64_t(b.arenas.size()) < chunks) b.arenas.resize(size_t(chunks));
+  parallelFor(chunks, [&](int64_t k) {
+    RayBatch::MarchArena& a = b.arenas[size_t(k)];
+    int64_t used = 0;
+    for (int64_t r = k * kMarchChunk; r < std::min(rays, (k + 1) * kMarchChunk); ++r) {
+      a.reserve(used + max);
+      float step = dt_min;
+      int64_t fg = 0, n = 0;
+      // A ray through much occupied foreground takes longer steps there, so that it holds
+      // about `target` foreground samples: early in training (while the occupancy grid is still
+      // mostly full) a batch then holds many more rays, which is what clears empty space.
+      for (int round = 0;; ++round) {
+        n = occupancy_.march<true>(&b.origin[3 * r], &b.dir[3 * r], b.t_start[r], max, step,
+                                   &a.unit[3 * used], &a.t[used], &a.dt[used], &fg);
+        if (round == 3 || target <= 0 || fg <= target + target / 4) break;
+        step *= float(fg) / float(target);
+      }
+      b.count[r] = n;
+      b.step[r] = step;
+      used += n;
+    }
+  });
   // A batch never overflows: the rays whose samples do not all fit are left for later.
   b.offset[0] = 0;
   int64_t kept = 0;
@@ -38,17 +44,17 @@ int64_t CpuTrainer::marchBatch(RayBatch& b, int64_t rays, int64_t max, float dt_
     b.offset[kept + 1] = b.offset[kept] + b.count[kept];
     ++kept;
   }
-  rays = kept;
-  parallelFor(
-      rays,
-      [&](int64_t r) {
-        const int64_t o = b.offset[r];
-        occupancy_.march<true>(&b.origin[3 * r], &b.dir[3 * r], b.t_start[r], b.count[r], b.step[r],
-                               &b.unit[3 * o], &b.t[o], &b.dt[o]);
-        for (int64_t s = o; s < b.offset[r + 1]; ++s) b.ray[s] = int(r);
-      },
-      64);
-  return rays;
+  parallelFor((kept + kMarchChunk - 1) / kMarchChunk, [&](int64_t k) {
+    const RayBatch::MarchArena& a = b.arenas[size_t(k)];
+    const int64_t r0 = k * kMarchChunk, r1 = std::min(kept, (k + 1) * kMarchChunk);
+    const int64_t o = b.offset[r0], n = b.offset[r1] - o;
+    std::copy_n(a.unit.begin(), 3 * n, b.unit.begin() + 3 * o);
+    std::copy_n(a.t.begin(), n, b.t.begin() + o);
+    std::copy_n(a.dt.begin(), n, b.dt.begin() + o);
+    for (int64_t r = r0; r < r1; ++r)
+      std::fill(&b.ray[b.offset[r]], &b.ray[b.offset[r + 1]], int(r));
+  });
+  return kept;
 }
 
 void CpuTrainer::encodeLevel(int level, const float* unit, int64_t n, float* out) const {

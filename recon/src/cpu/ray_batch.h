@@ -3,6 +3,7 @@
 // samples, the compacted samples that reach the colour network, and the gradients), sized once
 // when the trainer is built so that a step allocates nothing.
 
+#include <algorithm>
 #include <cstdint>
 #include <vector>
 
@@ -29,6 +30,19 @@ struct RayBatch {
   std::vector<float> unit_c, d_sigma;
   std::vector<float> d_xyz;  // levels x 3 x compacted
   std::vector<Mlp::Workspace> dws, cws;
+  // Marched samples of one chunk of kMarchChunk rays, in ray order, before they are copied into
+  // the batch. Arenas grow to the largest chunk seen and keep their size.
+  struct MarchArena {
+    std::vector<float> unit, t, dt;
+    void reserve(int64_t samples) {
+      if (int64_t(t.size()) >= samples) return;
+      const size_t n = size_t(std::max<int64_t>(samples, 2 * int64_t(t.size())));
+      unit.resize(3 * n);
+      t.resize(n);
+      dt.resize(n);
+    }
+  };
+  std::vector<MarchArena> arenas;
 
   void allocate(int64_t rays, int64_t samples, const Mlp& dmlp, const Mlp& cmlp, int enc_dims,
                 int levels, bool want_dxyz);
