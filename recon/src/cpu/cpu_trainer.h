@@ -3,9 +3,10 @@
 // restructured for two to a few dozen cores.
 //
 // One step: draw rays, march them through the occupancy grid (each chunk of rays into its own
-// arena, then copied into the batch up to its samples_per_batch samples), encode every sample (level by level, so one
-// level's table stays in cache), run the density MLP on all samples, composite densities to find
-// where each ray's transmittance falls below the stop, keep only the samples before that
+// arena, then copied into the batch up to its samples_per_batch samples), encode every sample
+// (level by level, so one level's table stays in cache), run the density MLP on all samples,
+// composite densities to find where each ray's transmittance falls below the stop, keep only the
+// samples before that
 // ("compaction"), run the colour MLP on those, composite, and backpropagate through both MLPs,
 // the hash tables (sparse Adam over touched entries), the background and the per-frame
 // corrections.
@@ -53,7 +54,9 @@ class CpuTrainer final : public RadianceFieldTrainer {
   void encodeLevel(int level, const float* unit, int64_t n, float* out) const;
   void forwardDensity(RayBatch& b, int64_t samples) const;
   void densityMlp(RayBatch& b, int64_t samples) const;
-  void compact(RayBatch& b, int64_t rays) const;
+  /// Keeps each ray's samples up to where its transmittance falls below the stop (all of them
+  /// with keep_all) and gathers what the colour MLP and backward need into compacted order.
+  void compact(RayBatch& b, int64_t rays, bool keep_all = false) const;
   void forwardColor(RayBatch& b, int64_t compacted) const;
   void composite(RayBatch& b, int64_t rays) const;
   void densityBlock(const float* unit, int64_t n, float* sigma, Mlp::Workspace& ws, MatrixXf& enc,

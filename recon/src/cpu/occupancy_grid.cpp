@@ -5,6 +5,7 @@ namespace ngpmpc::recon::cpu {
 OccupancyGrid::OccupancyGrid(const TrainerConfig& config, const SceneBox& box)
     : config_(config), grid_(config.occupancy_resolution) {
   half0_ = float(0.5 * box.side_m);
+  for (int c = 0; c < 8; ++c) half_[c] = std::ldexp(half0_, c);
   centre_ = (box.min_m + Eigen::Vector3d::Constant(half0_)).cast<float>();
   dt0_ = float(std::sqrt(3.0) / 1024.0 * box.side_m);
   const int64_t cells = int64_t(config.cascades) * grid_ * grid_ * grid_;

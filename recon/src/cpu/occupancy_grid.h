@@ -63,24 +63,28 @@ class OccupancyGrid {
            u[2] <= 0.75f;
   }
 
+  /// The smallest cascade that holds p, `cascades` when none does.
   int cascadeOf(const float* p) const {
     const float m = std::max({std::abs(p[0] - centre_.x()), std::abs(p[1] - centre_.y()),
                               std::abs(p[2] - centre_.z())}) /
                     half0_;
-    if (m <= 1.f) return 0;
-    int e;
-    std::frexp(m, &e);  // m = f * 2^e with f in [0.5, 1)
-    return (m == std::ldexp(1.f, e - 1)) ? e - 1 : e;
+    int c = 0;
+    while (c < config_.cascades && m > float(1 << c)) ++c;
+    return c;
   }
 
   int64_t cellOf(const float* p, int c) const {
-    const float half = std::ldexp(half0_, c), cell = 2 * half / grid_;
-    int64_t idx[3];
+    int64_t ijk[3];
+    return cellOf(p, c, ijk);
+  }
+  /// The cell of cascade c that holds p, with its index along each axis in ijk.
+  int64_t cellOf(const float* p, int c, int64_t* ijk) const {
+    const float half = half_[c], cell = 2 * half / grid_;
     for (int a = 0; a < 3; ++a) {
       const float lo = centre_[a] - half;
-      idx[a] = std::clamp<int64_t>(int64_t((p[a] - lo) / cell), 0, grid_ - 1);
+      ijk[a] = std::clamp<int64_t>(int64_t((p[a] - lo) / cell), 0, grid_ - 1);
     }
-    return ((int64_t(c) * grid_ + idx[0]) * grid_ + idx[1]) * grid_ + idx[2];
+    return ((int64_t(c) * grid_ + ijk[0]) * grid_ + ijk[1]) * grid_ + ijk[2];
   }
 
   /// Marches the ray o + t d from `t_start` through the cascades: a sample of step `dt_min` in
@@ -96,7 +100,7 @@ class OccupancyGrid {
     float t = t_start;
     {
       float t_in, t_out;
-      cubeInterval(o, d, centre_, std::ldexp(half0_, config_.cascades - 1), &t_in, &t_out);
+      cubeInterval(o, d, centre_, half_[config_.cascades - 1], &t_in, &t_out);
       if (t_in > t_out || t_out < t) {
         if (foreground) *foreground = 0;
         return 0;
@@ -113,8 +117,9 @@ class OccupancyGrid {
       const float p[3] = {o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]};
       const int c = cascadeOf(p);
       if (c >= config_.cascades) break;
-      const int64_t cell = cellOf(p, c);
-      const float half = std::ldexp(half0_, c), cell_size = 2 * half / grid_;
+      int64_t ijk[3];
+      const int64_t cell = cellOf(p, c, ijk);
+      const float half = half_[c], cell_size = 2 * half / grid_;
       if (bits_[cell]) {
         // Outside the foreground cube the geometry only has to absorb the background's
         // appearance: about one sample per occupancy cell.
@@ -135,9 +140,6 @@ class OccupancyGrid {
       } else {
         // Skip to where the ray leaves this empty cell.
         float t_exit = std::numeric_limits<float>::infinity();
-        const int64_t local = cell % (int64_t(grid_) * grid_ * grid_);
-        const int64_t ijk[3] = {local / (int64_t(grid_) * grid_), (local / grid_) % grid_,
-                                local % grid_};
         for (int a = 0; a < 3; ++a) {
           const float lo = centre_[a] - half + float(ijk[a]) * cell_size;
           if (d[a] > 1e-9f)
@@ -156,6 +158,7 @@ class OccupancyGrid {
   TrainerConfig config_;
   int grid_;  ///< cells per side: config_.occupancy_resolution
   float dt0_, half0_;
+  float half_[8];  ///< half side of cascade c: half0_ 2^c (config_.cascades <= 8)
   Eigen::Vector3f centre_;
   std::vector<float> density_;
   std::vector<uint8_t> bits_;

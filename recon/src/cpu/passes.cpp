@@ -77,16 +77,20 @@ void CpuTrainer::densityMlp(RayBatch& b, int64_t samples) const {
   const int64_t blocks = (samples + kBlock - 1) / kBlock;
   parallelFor(blocks, [&](int64_t k) {
     const int64_t s0 = k * kBlock, n = std::min<int64_t>(kBlock, samples - s0);
-    density_mlp_.forward(b.enc.middleCols(s0, n), b.geo.middleCols(s0, n), int(n), b.dws[k]);
+    density_mlp_.forward(b.enc.middleCols(s0, n), b.geo.middleCols(s0, n), int(n), b.mws[k]);
     for (int64_t s = s0; s < s0 + n; ++s) b.sigma[s] = truncExp(b.geo(0, s));
   });
 }
 
-void CpuTrainer::compact(RayBatch& b, int64_t rays) const {
+void CpuTrainer::compact(RayBatch& b, int64_t rays, bool keep_all) const {
   const float stop = float(config_.transmittance_stop);
   parallelFor(
       rays,
       [&](int64_t r) {
+        if (keep_all) {
+          b.kept[r] = b.count[r];
+          return;
+        }
         float T = 1.f;
         int64_t kept = 0;
         for (int64_t s = b.offset[r]; s < b.offset[r + 1]; ++s) {
@@ -99,31 +103,32 @@ void CpuTrainer::compact(RayBatch& b, int64_t rays) const {
       64);
   b.kept_offset[0] = 0;
   for (int64_t r = 0; r < rays; ++r) b.kept_offset[r + 1] = b.kept_offset[r] + b.kept[r];
+  // The kept samples' encodings, the density MLP's activations and outputs (so that it need not
+  // run again for backward) and the colour MLP's inputs, in compacted order.
+  const int geo = density_mlp_.outputs(), layers = density_mlp_.hiddenLayers();
   parallelFor(
       rays,
       [&](int64_t r) {
+        const Eigen::Map<const Eigen::VectorXf> sh(&b.sh[16 * r], 16);
         for (int64_t i = 0; i < b.kept[r]; ++i) {
           const int64_t s = b.offset[r] + i, j = b.kept_offset[r] + i;
           b.src[j] = s;
           b.enc_c.col(j) = b.enc.col(s);
           for (int a = 0; a < 3; ++a) b.unit_c[3 * j + a] = b.unit[3 * s + a];
+          for (int l = 0; l < layers; ++l)
+            b.dws[j / kBlock].hidden[l].col(j % kBlock) =
+                b.mws[s / kBlock].hidden[l].col(s % kBlock);
+          b.col_in.col(j).head(geo) = b.geo.col(s);
+          b.col_in.col(j).tail(16) = sh;
         }
       },
       64);
 }
 
 void CpuTrainer::forwardColor(RayBatch& b, int64_t compacted) const {
-  const int geo = density_mlp_.outputs();
   const int64_t blocks = (compacted + kBlock - 1) / kBlock;
   parallelFor(blocks, [&](int64_t k) {
     const int64_t s0 = k * kBlock, n = std::min<int64_t>(kBlock, compacted - s0);
-    // Density MLP again on the kept samples, so its activations are at hand for backward.
-    density_mlp_.forward(b.enc_c.middleCols(s0, n), b.d_geo.middleCols(s0, n), int(n), b.dws[k]);
-    for (int64_t j = s0; j < s0 + n; ++j) {
-      b.col_in.col(j).head(geo) = b.d_geo.col(j);
-      const int r = b.ray[b.src[j]];
-      b.col_in.col(j).tail(16) = Eigen::Map<const Eigen::VectorXf>(&b.sh[16 * r], 16);
-    }
     color_mlp_.forward(b.col_in.middleCols(s0, n), b.col_out.middleCols(s0, n), int(n), b.cws[k]);
     b.col_out.middleCols(s0, n) =
         b.col_out.middleCols(s0, n).unaryExpr([](float x) { return sigmoid(x); });

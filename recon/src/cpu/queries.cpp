@@ -60,15 +60,7 @@ void CpuTrainer::render(const float* origins, const float* directions, int64_t n
       const int64_t rays = marchBatch(b, group, kRound, occupancy_.minStep());
       forwardDensity(b, b.offset[rays]);
       // Every marched sample is kept: the transmittance carried from earlier rounds decides.
-      b.kept_offset[0] = 0;
-      for (int64_t r = 0; r < rays; ++r) {
-        b.kept[r] = b.count[r];
-        b.kept_offset[r + 1] = b.offset[r + 1];
-        for (int64_t s = b.offset[r]; s < b.offset[r + 1]; ++s) {
-          b.src[s] = s;
-          b.enc_c.col(s) = b.enc.col(s);
-        }
-      }
+      compact(b, rays, /*keep_all=*/true);
       forwardColor(b, b.offset[rays]);
       for (int64_t r = 0; r < rays; ++r) {
         const int64_t id = alive[g0 + r];

@@ -44,9 +44,11 @@ void RayBatch::allocate(int64_t rays, int64_t samples, const Mlp& dmlp, const Ml
   d_sigma.assign(samples, 0);
   if (want_dxyz) d_xyz.assign(size_t(levels) * 3 * samples, 0);
   const int64_t blocks = (samples + kBlock - 1) / kBlock;
+  mws.clear();
   dws.clear();
   cws.clear();
   for (int64_t b = 0; b < blocks; ++b) {
+    mws.push_back(dmlp.makeWorkspace(kBlock));
     dws.push_back(dmlp.makeWorkspace(kBlock));
     cws.push_back(cmlp.makeWorkspace(kBlock));
   }

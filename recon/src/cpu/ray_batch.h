@@ -28,8 +28,9 @@ struct RayBatch {
   std::vector<int64_t> src;
   MatrixXf enc_c, col_in, col_out, d_col_out, d_col_in, d_geo, d_enc;
   std::vector<float> unit_c, d_sigma;
-  std::vector<float> d_xyz;  // levels x 3 x compacted
-  std::vector<Mlp::Workspace> dws, cws;
+  std::vector<float> d_xyz;              // levels x 3 x compacted
+  std::vector<Mlp::Workspace> mws;       // density MLP over the marched samples
+  std::vector<Mlp::Workspace> dws, cws;  // density and colour MLPs over the compacted samples
   // Marched samples of one chunk of kMarchChunk rays, in ray order, before they are copied into
   // the batch. Arenas grow to the largest chunk seen and keep their size.
   struct MarchArena {
