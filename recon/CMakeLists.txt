@@ -2,6 +2,8 @@
 # mesh and ESDF from it. No service, no network: `ngpmpc reconstruct` and the server both call it.
 add_library(ngpmpc_recon STATIC
   src/ngp_model.cpp
+  src/mlp_gemm.cpp
+  src/mlp_gemm.h
   src/trainer_config.cpp
   src/cpu/cpu_trainer.cpp
   src/cpu/cpu_trainer.h

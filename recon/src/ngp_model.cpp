@@ -5,6 +5,8 @@
 #include <random>
 #include <stdexcept>
 
+#include "mlp_gemm.h"
+
 namespace ngpmpc::recon {
 
 std::string HashEncodingConfig::validate() const {
@@ -273,43 +275,81 @@ Mlp::Workspace Mlp::makeWorkspace(int capacity) const {
     ws.hidden.emplace_back(MatrixXf::Zero(hidden_, capacity));
     ws.d_hidden.emplace_back(MatrixXf::Zero(hidden_, capacity));
   }
-  for (const MatrixXf& w : weights_) ws.d_weights.emplace_back(MatrixXf::Zero(w.rows(), w.cols()));
+  for (const MatrixXf& w : weights_) {
+    ws.d_weights.emplace_back(MatrixXf::Zero(w.rows(), w.cols()));
+    ws.transposed.emplace_back(MatrixXf::Zero(w.cols(), w.rows()));
+  }
   return ws;
 }
+
+// Each product goes to the kernels of mlp_gemm.h when its output's rows fit them (hidden widths
+// and outputs that are multiples of 16), else to Eigen.
+namespace {
+using ConstBlock = Eigen::Ref<const MatrixXf>;
+
+// y (rows of a x n) = a x, with negative values clamped to 0 when relu.
+template <typename Out>
+void layer(const MatrixXf& a, const ConstBlock& x, Out&& y, int n, bool relu) {
+  if (gemm::supports(int(a.rows()))) {
+    gemm::product(a.data(), int(a.rows()), int(a.cols()), x.data(), x.outerStride(), y.data(),
+                  y.outerStride(), n, relu);
+    return;
+  }
+  auto out = y.leftCols(n);
+  out.noalias() = a * x.leftCols(n);
+  if (relu) out = out.cwiseMax(0.f);
+}
+
+// d_weights = dy x^T over n samples.
+void weightGradient(const ConstBlock& dy, const ConstBlock& x, int n, MatrixXf& d_weights) {
+  if (gemm::supports(int(dy.rows()))) {
+    gemm::outerSum(dy.data(), int(dy.rows()), dy.outerStride(), x.data(), int(x.rows()),
+                   x.outerStride(), n, d_weights.data());
+    return;
+  }
+  d_weights.noalias() = dy.leftCols(n) * x.leftCols(n).transpose();
+}
+
+// dx = w^T dy, zeroed where `active` (the layer's ReLU output, null for none) is not positive;
+// w_t holds w's transpose for the kernels.
+template <typename Out>
+void inputGradient(const MatrixXf& w, MatrixXf& w_t, const ConstBlock& dy, Out&& dx, int n,
+                   const MatrixXf* active) {
+  if (gemm::supports(int(w.cols()))) {
+    w_t = w.transpose();
+    gemm::product(w_t.data(), int(w_t.rows()), int(w_t.cols()), dy.data(), dy.outerStride(),
+                  dx.data(), dx.outerStride(), n, false, active ? active->data() : nullptr,
+                  active ? active->outerStride() : 0);
+    return;
+  }
+  auto out = dx.leftCols(n);
+  out.noalias() = w.transpose() * dy.leftCols(n);
+  if (active) out = (active->leftCols(n).array() > 0.f).select(out, 0.f);
+}
+}  // namespace
 
 void Mlp::forward(const Eigen::Ref<const MatrixXf>& in, Eigen::Ref<MatrixXf> out, int n,
                   Workspace& ws) const {
   const int layers = hiddenLayers();
-  for (int l = 0; l < layers; ++l) {
-    auto h = ws.hidden[l].leftCols(n);
-    if (l == 0)
-      h.noalias() = weights_[0] * in.leftCols(n);
-    else
-      h.noalias() = weights_[l] * ws.hidden[l - 1].leftCols(n);
-    h = h.cwiseMax(0.f);
-  }
-  out.leftCols(n).noalias() = weights_[layers] * ws.hidden[layers - 1].leftCols(n);
+  for (int l = 0; l < layers; ++l)
+    layer(weights_[l], l == 0 ? ConstBlock(in) : ConstBlock(ws.hidden[l - 1]), ws.hidden[l], n,
+          true);
+  layer(weights_[layers], ws.hidden[layers - 1], out, n, false);
 }
 
 void Mlp::backward(const Eigen::Ref<const MatrixXf>& in, const Eigen::Ref<const MatrixXf>& d_out,
                    int n, Workspace& ws, Eigen::Ref<MatrixXf>* d_in) const {
   const int layers = hiddenLayers();
-  ws.d_weights[layers].noalias() =
-      d_out.leftCols(n) * ws.hidden[layers - 1].leftCols(n).transpose();
+  weightGradient(d_out, ws.hidden[layers - 1], n, ws.d_weights[layers]);
   for (int l = layers - 1; l >= 0; --l) {
-    auto dh = ws.d_hidden[l].leftCols(n);
-    if (l == layers - 1)
-      dh.noalias() = weights_[l + 1].transpose() * d_out.leftCols(n);
-    else
-      dh.noalias() = weights_[l + 1].transpose() * ws.d_hidden[l + 1].leftCols(n);
     // ReLU: no gradient where the activation was clamped to zero.
-    dh = (ws.hidden[l].leftCols(n).array() > 0.f).select(dh, 0.f);
-    if (l == 0)
-      ws.d_weights[0].noalias() = dh * in.leftCols(n).transpose();
-    else
-      ws.d_weights[l].noalias() = dh * ws.hidden[l - 1].leftCols(n).transpose();
+    inputGradient(weights_[l + 1], ws.transposed[l + 1],
+                  l == layers - 1 ? ConstBlock(d_out) : ConstBlock(ws.d_hidden[l + 1]),
+                  ws.d_hidden[l], n, &ws.hidden[l]);
+    weightGradient(ws.d_hidden[l], l == 0 ? ConstBlock(in) : ConstBlock(ws.hidden[l - 1]), n,
+                   ws.d_weights[l]);
   }
-  if (d_in) d_in->leftCols(n).noalias() = weights_[0].transpose() * ws.d_hidden[0].leftCols(n);
+  if (d_in) inputGradient(weights_[0], ws.transposed[0], ws.d_hidden[0], *d_in, n, nullptr);
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -9,6 +9,7 @@
 #include <limits>
 #include <random>
 
+#include "mlp_gemm.h"
 #include "ngp_test_util.h"
 #include "ngpmpc/recon/ngp_model.h"
 #include "ngpmpc/recon/trainer.h"
@@ -106,6 +107,43 @@ TEST_P(HashEncodingGradients, MatchFiniteDifferences) {
 }
 
 INSTANTIATE_TEST_SUITE_P(FeatureCounts, HashEncodingGradients, ::testing::Values(1, 2, 3, 4, 8));
+
+// The MLP kernels against Eigen's products, over row counts with and without a 64-row band,
+// inner sizes from 1 to past a tile, and sample counts around the kernels' tile widths, inside
+// larger column strides.
+TEST(MlpGemm, MatchesEigen) {
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<float> u(-1.f, 1.f);
+  auto random = [&](int r, int c) {
+    MatrixXf m(r, c);
+    for (int64_t i = 0; i < m.size(); ++i) m.data()[i] = u(rng);
+    return m;
+  };
+  for (const int M : {16, 32, 64, 80})
+    for (const int K : {1, 3, 16, 33})
+      for (const int n : {1, 5, 6, 7, 13, 25, 30}) {
+        const MatrixXf A = random(M, K), X = random(K + 2, n + 3), mask = random(M + 1, n);
+        const MatrixXf Xn = X.topRows(K).leftCols(n);
+        MatrixXf Y = MatrixXf::Constant(M + 5, n, 9.f);
+        gemm::product(A.data(), M, K, X.data(), X.rows(), Y.data(), Y.rows(), n, false);
+        const MatrixXf expect = A * Xn;
+        EXPECT_LT((Y.topRows(M) - expect).cwiseAbs().maxCoeff(), 1e-4f)
+            << M << " " << K << " " << n;
+        EXPECT_EQ(Y.row(M).maxCoeff(), 9.f);  // rows past M are left alone
+        gemm::product(A.data(), M, K, X.data(), X.rows(), Y.data(), Y.rows(), n, true);
+        EXPECT_LT((Y.topRows(M) - expect.cwiseMax(0.f)).cwiseAbs().maxCoeff(), 1e-4f);
+        gemm::product(A.data(), M, K, X.data(), X.rows(), Y.data(), Y.rows(), n, false, mask.data(),
+                      mask.rows());
+        const MatrixXf masked = (mask.topRows(M).array() > 0.f).select(expect, 0.f);
+        EXPECT_LT((Y.topRows(M) - masked).cwiseAbs().maxCoeff(), 1e-4f);
+        // Outer sums: D (M x K) = Ys Xs^T with Ys (M x n).
+        const MatrixXf Ys = random(M + 3, n);
+        MatrixXf D(M, K);
+        gemm::outerSum(Ys.data(), M, Ys.rows(), X.data(), K, X.rows(), n, D.data());
+        const MatrixXf outer = Ys.topRows(M) * Xn.transpose();
+        EXPECT_LT((D - outer).cwiseAbs().maxCoeff(), 1e-4f) << M << " " << K << " " << n;
+      }
+}
 
 class SparseAdamFeatures : public ::testing::TestWithParam<int> {};
 

@@ -92,6 +92,7 @@ class Mlp {
     std::vector<MatrixXf> hidden;  ///< hidden x capacity, post-ReLU
     std::vector<MatrixXf> d_hidden;
     std::vector<MatrixXf> d_weights;
+    std::vector<MatrixXf> transposed;  ///< each layer's weights transposed, for backward
   };
   Workspace makeWorkspace(int capacity) const;
 
