@@ -498,9 +498,11 @@ void SparseAdam::update(float* p, float* g, uint64_t* touched_bits, int64_t leve
   if (c.beta1 != beta1_ || c.beta2 != beta2_)
     throw std::invalid_argument("SparseAdam: betas differ from those it was built with");
   const float b1 = float(c.beta1), b2 = float(c.beta2);
-  const float c1 = float(1 - std::pow(c.beta1, double(step)));
-  const float c2 = float(1 - std::pow(c.beta2, double(step)));
-  const float rate = float(lr), eps = float(c.epsilon);
+  const float eps = float(c.epsilon);
+  // rate (m / c1) / (sqrt(v / c2) + eps) with the bias corrections taken out of the loop: one
+  // division and one square root per feature.
+  const float step_size = float(lr / (1 - std::pow(c.beta1, double(step))));
+  const float inv_sqrt_c2 = float(1 / std::sqrt(1 - std::pow(c.beta2, double(step))));
   // The entries in index order, one word of the bit set at a time: the moments, parameters and
   // gradients are read as forward streams, which the hardware prefetches.
   const int64_t words = (level_entries + 63) / 64;
@@ -525,7 +527,7 @@ void SparseAdam::update(float* p, float* g, uint64_t* touched_bits, int64_t leve
         ge.setZero();  // the gradient buffer is all zeros between steps
         me = d1 * me + (1 - b1) * gi;
         ve = d2 * ve + (1 - b2) * gi.square();
-        pe -= rate * (me / c1) / ((ve / c2).sqrt() + eps);
+        pe -= step_size * me / (ve.sqrt() * inv_sqrt_c2 + eps);
       }
     }
   });

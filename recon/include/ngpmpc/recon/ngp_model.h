@@ -21,8 +21,8 @@ namespace ngpmpc::recon {
 using MatrixXf = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic>;
 
 struct HashEncodingConfig {
-  int levels = 8;               ///< L
-  int features_per_level = 4;   ///< F
+  int levels = 16;              ///< L
+  int features_per_level = 2;   ///< F
   int log2_table_size = 19;     ///< T = 2^19 entries per level (instant-ngp's NeRF default)
   double base_resolution = 32;  ///< N_min across the encoding cube (the foreground is half of it)
   double finest_resolution = 4096;  ///< N_max (so 2048 across the foreground cube)

@@ -33,7 +33,7 @@ struct TrainerConfig {
   double learning_rate = 1e-2;
   double final_learning_rate_fraction = 0.1;  ///< exponential decay to this share by the end
   double mlp_weight_decay = 1e-6;
-  int coarse_to_fine_start_levels = 2;   ///< hash levels trained from the start (all: off)
+  int coarse_to_fine_start_levels = 4;   ///< hash levels trained from the start (all: off)
   double coarse_to_fine_fraction = 0.5;  ///< share of the iterations until every level is on
   double distortion_weight = 0;          ///< of Mip-NeRF 360's distortion loss (1/m), against haze
   /// Of a sparsity loss: the optical depth of each ray's kept samples, sum sigma_i dt_i, averaged
