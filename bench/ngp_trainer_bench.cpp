@@ -84,12 +84,13 @@ int main(int argc, char** argv) {
       recon::makeCpuTrainer(config, std::move(data), recon::SceneBox::aroundWorkspace(*ws));
   for (int i = 0; i < warmup; ++i) trainer->step();
   const recon::TrainingStats before = trainer->stats();
-  double marched = 0, kept = 0;
+  double marched = 0, kept = 0, entries = 0;
   const double s = bench::seconds([&] {
     for (int i = 0; i < steps; ++i) {
       trainer->step();
       marched += double(trainer->stats().samples);
       kept += double(trainer->stats().compacted);
+      entries += double(trainer->stats().hash_entries_updated);
     }
   });
   const double gflops = gemmGflops();
@@ -114,6 +115,21 @@ int main(int argc, char** argv) {
           (a.seconds_adam - before.seconds_adam -
            (a.seconds_hash_backward - before.seconds_hash_backward)) /
           steps);
+  // The work of a mean step, for the roofline (docs/BENCHMARKS.md): table rows read by the
+  // encoding (8 corners per level and marched sample) and read-modify-written by its backward
+  // (per kept sample), and the MLPs' multiply-adds: the density MLP forward on every marched
+  // sample; on the kept ones the colour MLP forward and both backward (two products per layer).
+  const recon::HashEncodingConfig& h = config.hash;
+  const double in = h.levels * h.features_per_level, geo = config.geometry_features;
+  const double dh = config.density_hidden, ch = config.color_hidden;
+  const double density_macs = dh * in + geo * dh;
+  const double color_macs = ch * (geo + 16) + (config.color_layers - 1) * ch * ch + 3 * ch;
+  const double flops = 2 * (marched * density_macs + kept * (3 * color_macs + 2 * density_macs));
+  std::printf(
+      "work per step: %.0f marched and %.0f kept samples, %.2f M hash rows read and %.2f M "
+      "written, %.2f GFLOP in the MLPs, %.2f M hash entries through sparse Adam\n",
+      marched / steps, kept / steps, 8.0 * h.levels * marched / steps / 1e6,
+      8.0 * h.levels * kept / steps / 1e6, flops / steps / 1e9, entries / steps / 1e6);
   std::printf("dense GEMM (64x64 by 64x262144, float, same run): %.1f GFLOP/s\n", gflops);
   std::printf("train loss %.5f, psnr %.2f dB, occupied %.1f %% of cascade 0\n",
               trainer->stats().loss_ema, trainer->stats().psnr,

@@ -75,7 +75,9 @@ inline void outerTile(const float* Y, int64_t ldy, const float* X, int64_t ldx, 
 template <int kRows>
 void outerRows(const float* Y, int M, int64_t ldy, const float* X, int K, int64_t ldx, int64_t n,
                float* D) {
-  constexpr int kCols = kRows >= 4 ? 6 : kRows == 2 ? 12 : 24;
+  // Columns of D per tile: 4 (and 8, 16) divide the inner sizes of these MLPs (16, 32, 64), so
+  // no column takes the one-column tail.
+  constexpr int kCols = kRows >= 4 ? 4 : kRows == 2 ? 8 : 16;
   int k = 0;
   for (; k + kCols <= K; k += kCols) outerTile<kRows, kCols>(Y, ldy, X + k, ldx, n, D + k * M, M);
   for (; k < K; ++k) outerTile<kRows, 1>(Y, ldy, X + k, ldx, n, D + k * M, M);
@@ -85,10 +87,12 @@ void outerRows(const float* Y, int M, int64_t ldy, const float* X, int K, int64_
 
 void product(const float* A, int M, int K, const float* X, int64_t ldx, float* Y, int64_t ldy,
              int64_t n, bool relu, const float* mask, int64_t ldm) {
-  // Row bands of 64, then of 16, each over all samples.
+  // Row bands of 64, then 32, then 16, each over all samples.
   int m = 0;
   for (; m + 4 * kLanes <= M; m += 4 * kLanes)
     productRows<4>(A + m, M, K, X, ldx, Y + m, ldy, n, relu, mask ? mask + m : nullptr, ldm);
+  for (; m + 2 * kLanes <= M; m += 2 * kLanes)
+    productRows<2>(A + m, M, K, X, ldx, Y + m, ldy, n, relu, mask ? mask + m : nullptr, ldm);
   for (; m < M; m += kLanes)
     productRows<1>(A + m, M, K, X, ldx, Y + m, ldy, n, relu, mask ? mask + m : nullptr, ldm);
 }
@@ -97,6 +101,7 @@ void outerSum(const float* Y, int M, int64_t ldy, const float* X, int K, int64_t
               float* D) {
   int m = 0;
   for (; m + 4 * kLanes <= M; m += 4 * kLanes) outerRows<4>(Y + m, M, ldy, X, K, ldx, n, D + m);
+  for (; m + 2 * kLanes <= M; m += 2 * kLanes) outerRows<2>(Y + m, M, ldy, X, K, ldx, n, D + m);
   for (; m < M; m += kLanes) outerRows<1>(Y + m, M, ldy, X, K, ldx, n, D + m);
 }
 

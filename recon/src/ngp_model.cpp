@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <random>
 #include <stdexcept>
 
@@ -51,10 +52,11 @@ HashEncoding::HashEncoding(const HashEncodingConfig& c, uint64_t seed)
 // so that the feature loops unroll into vector operations; kF = 0 takes the count at run time.
 namespace {
 constexpr int kGroup = 16;
+// Corner-major, so that one corner of the whole group is one vector.
 struct CornerGroup {
-  uint32_t index[kGroup][8];
-  float weight[kGroup][8];
-  float dw[kGroup][8][3];
+  uint32_t index[8][kGroup];
+  float weight[8][kGroup];
+  float dw[8][3][kGroup];
 };
 
 // One level's geometry as the corner computation needs it.
@@ -65,51 +67,79 @@ struct LevelGrid {
   uint64_t size;  // entries (a power of two when hashed)
 };
 
-// Writes the entry index within the level and the trilinear weight of the 8 corners around p
-// into slot q of g, and with kGrad also d weight / d position. Indices are 32-bit: a level
-// holds at most 2^26 entries, and the hash's low bits are those of the 64-bit products.
+// A group's 16 lanes (GCC vector types: AVX-512 registers here, narrower ones elsewhere).
+using GroupF = float __attribute__((vector_size(4 * kGroup)));
+using GroupI = int32_t __attribute__((vector_size(4 * kGroup)));
+using GroupU = uint32_t __attribute__((vector_size(4 * kGroup)));
+template <typename V, typename T>
+inline void storeLanes(T* out, const V& v) {
+  std::memcpy(out, &v, sizeof v);
+}
+
+// Writes the entry index within the level and the trilinear weight of the 8 corners around each
+// of the m (<= kGroup) points at xyz, and with kGrad also d weight / d position, all lanes at
+// once. Indices are 32-bit: a level holds at most 2^26 entries, and the hash's low bits are
+// those of the 64-bit products. Lanes past m hold the corners of the origin.
 template <bool kGrad>
-inline void corners(const LevelGrid& lv, const float* p, CornerGroup& g, int q) {
+inline void corners(const LevelGrid& lv, const float* xyz, int m, CornerGroup& g) {
   const float res = lv.res;
-  float f[3];
-  int64_t base[3];
+  float lanes[3][kGroup];
+  for (int q = 0; q < kGroup; ++q)
+    for (int a = 0; a < 3; ++a) lanes[a][q] = q < m ? xyz[3 * q + a] : 0.f;
+  GroupF f[3];
+  GroupI base[3];
   for (int a = 0; a < 3; ++a) {
-    const float pos = p[a] * res + 0.5f;
-    const float fl = std::floor(pos);
+    GroupF p;
+    std::memcpy(&p, lanes[a], sizeof p);
+    // Clamped so that the conversion to int32 is defined; floor is the truncation, less one
+    // where that rounded up (negative positions).
+    GroupF pos = p * res + 0.5f;
+    pos = pos < -1e9f ? -1e9f : pos;
+    pos = pos > 1e9f ? 1e9f : pos;
+    GroupI t = __builtin_convertvector(pos, GroupI);
+    GroupF fl = __builtin_convertvector(t, GroupF);
+    const GroupI up = fl > pos;  // -1 where the truncation rounded up
+    fl = up ? fl - 1.f : fl;
     f[a] = pos - fl;
-    base[a] = int64_t(fl);
+    base[a] = t + up;
   }
-  const int64_t side = lv.side;
-  const bool in_range = base[0] >= 0 && base[1] >= 0 && base[2] >= 0 && base[0] + 1 < side &&
-                        base[1] + 1 < side && base[2] + 1 < side;
-  if (lv.dense && in_range) {
-    const uint32_t s = lv.side,
-                   b = (uint32_t(base[0]) * s + uint32_t(base[1])) * s + uint32_t(base[2]);
-    for (int c = 0; c < 8; ++c) g.index[q][c] = b + (c & 1) * s * s + ((c >> 1) & 1) * s + (c >> 2);
-  } else if (!lv.dense) {
-    const uint32_t mask = uint32_t(lv.size - 1);
-    const uint32_t hi[2] = {uint32_t(base[0]), uint32_t(base[0] + 1)};
-    const uint32_t hj[2] = {uint32_t(base[1]) * 2654435761u, uint32_t(base[1] + 1) * 2654435761u};
-    const uint32_t hk[2] = {uint32_t(base[2]) * 805459861u, uint32_t(base[2] + 1) * 805459861u};
-    for (int c = 0; c < 8; ++c) g.index[q][c] = (hi[c & 1] ^ hj[(c >> 1) & 1] ^ hk[c >> 2]) & mask;
-  } else {
+  const int32_t side = int32_t(lv.side);
+  const GroupI in_range = (base[0] >= 0) & (base[1] >= 0) & (base[2] >= 0) & (base[0] + 1 < side) &
+                          (base[1] + 1 < side) & (base[2] + 1 < side);
+  if (lv.dense) {
+    const uint32_t s = lv.side;
+    const GroupU b = ((GroupU)base[0] * s + (GroupU)base[1]) * s + (GroupU)base[2];
+    for (int c = 0; c < 8; ++c)
+      storeLanes(g.index[c], b + ((c & 1) * s * s + ((c >> 1) & 1) * s + uint32_t(c >> 2)));
     // A dense level's corners outside its grid (points outside the unit cube) wrap by the
     // hash modulo the level's size.
-    for (int c = 0; c < 8; ++c) {
-      const int64_t i = base[0] + (c & 1), j = base[1] + ((c >> 1) & 1), k = base[2] + (c >> 2);
-      const uint64_t h = uint64_t(i) ^ (uint64_t(j) * 2654435761ull) ^ (uint64_t(k) * 805459861ull);
-      g.index[q][c] = uint32_t(h % lv.size);
+    for (int q = 0; q < kGroup; ++q) {
+      if (in_range[q]) continue;
+      for (int c = 0; c < 8; ++c) {
+        const int64_t i = int64_t(base[0][q]) + (c & 1), j = int64_t(base[1][q]) + ((c >> 1) & 1),
+                      k = int64_t(base[2][q]) + (c >> 2);
+        const uint64_t h =
+            uint64_t(i) ^ (uint64_t(j) * 2654435761ull) ^ (uint64_t(k) * 805459861ull);
+        g.index[c][q] = uint32_t(h % lv.size);
+      }
     }
+  } else {
+    const uint32_t mask = uint32_t(lv.size - 1);
+    const GroupU hi[2] = {(GroupU)base[0], (GroupU)(base[0] + 1)};
+    const GroupU hj[2] = {(GroupU)base[1] * 2654435761u, (GroupU)(base[1] + 1) * 2654435761u};
+    const GroupU hk[2] = {(GroupU)base[2] * 805459861u, (GroupU)(base[2] + 1) * 805459861u};
+    for (int c = 0; c < 8; ++c)
+      storeLanes(g.index[c], (hi[c & 1] ^ hj[(c >> 1) & 1] ^ hk[c >> 2]) & mask);
   }
   for (int c = 0; c < 8; ++c) {
-    const float wx = (c & 1) ? f[0] : 1 - f[0];
-    const float wy = ((c >> 1) & 1) ? f[1] : 1 - f[1];
-    const float wz = (c >> 2) ? f[2] : 1 - f[2];
-    g.weight[q][c] = wx * wy * wz;
+    const GroupF wx = (c & 1) ? f[0] : 1 - f[0];
+    const GroupF wy = ((c >> 1) & 1) ? f[1] : 1 - f[1];
+    const GroupF wz = (c >> 2) ? f[2] : 1 - f[2];
+    storeLanes(g.weight[c], wx * wy * wz);
     if constexpr (kGrad) {
-      g.dw[q][c][0] = ((c & 1) ? 1.f : -1.f) * wy * wz * res;
-      g.dw[q][c][1] = (((c >> 1) & 1) ? 1.f : -1.f) * wx * wz * res;
-      g.dw[q][c][2] = ((c >> 2) ? 1.f : -1.f) * wx * wy * res;
+      storeLanes(g.dw[c][0], ((c & 1) ? 1.f : -1.f) * wy * wz * res);
+      storeLanes(g.dw[c][1], (((c >> 1) & 1) ? 1.f : -1.f) * wx * wz * res);
+      storeLanes(g.dw[c][2], ((c >> 2) ? 1.f : -1.f) * wx * wy * res);
     }
   }
 }
@@ -132,17 +162,16 @@ void encodeLevel(const LevelGrid& lv, const float* table, int features, int dims
                  const float* xyz, int64_t n, float* out) {
   const int F = kF > 0 ? kF : features;
   auto prepare = [&](int64_t s0, int m, CornerGroup& g) {
-    for (int q = 0; q < m; ++q) {
-      corners<false>(lv, xyz + 3 * (s0 + q), g, q);
-      for (int c = 0; c < 8; ++c) __builtin_prefetch(table + size_t(g.index[q][c]) * F);
-    }
+    corners<false>(lv, xyz + 3 * s0, m, g);
+    for (int q = 0; q < m; ++q)
+      for (int c = 0; c < 8; ++c) __builtin_prefetch(table + size_t(g.index[c][q]) * F);
   };
   pipelinedGroups(n, prepare, [&](int64_t s0, int m, const CornerGroup& g) {
     for (int q = 0; q < m; ++q) {
       float acc[8] = {0, 0, 0, 0, 0, 0, 0, 0};
       for (int c = 0; c < 8; ++c) {
-        const float* e = table + size_t(g.index[q][c]) * F;
-        const float w = g.weight[q][c];
+        const float* e = table + size_t(g.index[c][q]) * F;
+        const float w = g.weight[c][q];
         for (int f = 0; f < F; ++f) acc[f] += w * e[f];
       }
       float* o = out + (s0 + q) * dims + level * F;
@@ -157,13 +186,13 @@ void encodeLevelBackward(const LevelGrid& lv, const float* table, float* grad_le
                          uint64_t* touched_bits, float* d_xyz) {
   const int F = kF > 0 ? kF : features;
   auto prepare = [&](int64_t s0, int m, CornerGroup& g) {
+    if (d_xyz)
+      corners<true>(lv, xyz + 3 * s0, m, g);
+    else
+      corners<false>(lv, xyz + 3 * s0, m, g);
     for (int q = 0; q < m; ++q) {
-      if (d_xyz)
-        corners<true>(lv, xyz + 3 * (s0 + q), g, q);
-      else
-        corners<false>(lv, xyz + 3 * (s0 + q), g, q);
       for (int c = 0; c < 8; ++c) {
-        const size_t row = size_t(g.index[q][c]) * F;
+        const size_t row = size_t(g.index[c][q]) * F;
         __builtin_prefetch(grad_level + row, 1);
         if (d_xyz) __builtin_prefetch(table + row);
       }
@@ -177,16 +206,16 @@ void encodeLevelBackward(const LevelGrid& lv, const float* table, float* grad_le
       for (int f = 0; f < F; ++f) gof[f] = go[f];
       float dp[3] = {0, 0, 0};
       for (int c = 0; c < 8; ++c) {
-        const uint32_t index = g.index[q][c];
+        const uint32_t index = g.index[c][q];
         float* ge = grad_level + size_t(index) * F;
         touched_bits[index >> 6] |= uint64_t(1) << (index & 63);
-        const float w = g.weight[q][c];
+        const float w = g.weight[c][q];
         for (int f = 0; f < F; ++f) ge[f] += w * gof[f];
         if (d_xyz) {
           const float* e = table + size_t(index) * F;
           float dot = 0;
           for (int f = 0; f < F; ++f) dot += gof[f] * e[f];
-          for (int a = 0; a < 3; ++a) dp[a] += dot * g.dw[q][c][a];
+          for (int a = 0; a < 3; ++a) dp[a] += dot * g.dw[c][a][q];
         }
       }
       if (d_xyz)
@@ -493,8 +522,25 @@ SparseAdam::SparseAdam(int64_t entries, int features, double beta1, double beta2
   }
 }
 
-void SparseAdam::update(float* p, float* g, uint64_t* touched_bits, int64_t level_entries,
-                        int64_t entry_offset, const AdamConfig& c, double lr, uint32_t step) {
+namespace {
+// The Adam update of n features with per-feature decays and step sizes (step 0: unchanged, as
+// its gradient is 0 and its decays are 1). Restrict-qualified, so that it vectorises.
+void adamRun(float* __restrict p, float* __restrict g, float* __restrict m, float* __restrict v,
+             const float* __restrict d1, const float* __restrict d2,
+             const float* __restrict step_size, int n, float b1, float b2, float inv_sqrt_c2,
+             float eps) {
+  for (int i = 0; i < n; ++i) {
+    const float gi = g[i];
+    g[i] = 0;  // the gradient buffer is all zeros between steps
+    m[i] = d1[i] * m[i] + (1 - b1) * gi;
+    v[i] = d2[i] * v[i] + (1 - b2) * gi * gi;
+    p[i] -= step_size[i] * m[i] / (std::sqrt(v[i]) * inv_sqrt_c2 + eps);
+  }
+}
+}  // namespace
+
+int64_t SparseAdam::update(float* p, float* g, uint64_t* touched_bits, int64_t level_entries,
+                           int64_t entry_offset, const AdamConfig& c, double lr, uint32_t step) {
   if (c.beta1 != beta1_ || c.beta2 != beta2_)
     throw std::invalid_argument("SparseAdam: betas differ from those it was built with");
   const float b1 = float(c.beta1), b2 = float(c.beta2);
@@ -504,18 +550,45 @@ void SparseAdam::update(float* p, float* g, uint64_t* touched_bits, int64_t leve
   const float step_size = float(lr / (1 - std::pow(c.beta1, double(step))));
   const float inv_sqrt_c2 = float(1 / std::sqrt(1 - std::pow(c.beta2, double(step))));
   // The entries in index order, one word of the bit set at a time: the moments, parameters and
-  // gradients are read as forward streams, which the hardware prefetches.
+  // gradients are read as forward streams, which the hardware prefetches. A word with many
+  // entries touched is updated whole, as vectors: its untouched entries get decays of 1 and a
+  // step of 0 (their gradients are 0), which leaves them exactly as they were.
+  constexpr int kWholeWord = 16;  // touched entries from which a word is updated whole
   const int64_t words = (level_entries + 63) / 64;
+  int64_t updated = 0;
   byFeatures(features_, [&]<int kF>() {
     const int F = kF > 0 ? kF : features_;
     float* m = m_.data();
     float* v = v_.data();
+    float d1w[64 * 8], d2w[64 * 8], stepw[64 * 8];  // per feature of a whole word (F <= 8)
     for (int64_t w = 0; w < words; ++w) {
       uint64_t bits = touched_bits[w];
       if (!bits) continue;
       touched_bits[w] = 0;
+      const int touched = __builtin_popcountll(bits);
+      updated += touched;
+      const int64_t e0 = entry_offset + w * 64;
+      if (touched >= kWholeWord && (w + 1) * 64 <= level_entries) {
+        std::fill_n(d1w, 64 * F, 1.f);
+        std::fill_n(d2w, 64 * F, 1.f);
+        std::fill_n(stepw, 64 * F, 0.f);
+        while (bits) {
+          const int i = __builtin_ctzll(bits);
+          bits &= bits - 1;
+          const uint32_t k = std::min<uint32_t>(step - last_[e0 + i], kDecayTable - 1);
+          last_[e0 + i] = step;
+          for (int f = 0; f < F; ++f) {
+            d1w[i * F + f] = decay1_[k];
+            d2w[i * F + f] = decay2_[k];
+            stepw[i * F + f] = step_size;
+          }
+        }
+        adamRun(p + e0 * F, g + e0 * F, m + e0 * F, v + e0 * F, d1w, d2w, stepw, 64 * F, b1, b2,
+                inv_sqrt_c2, eps);
+        continue;
+      }
       while (bits) {
-        const int64_t e = entry_offset + w * 64 + __builtin_ctzll(bits);
+        const int64_t e = e0 + __builtin_ctzll(bits);
         bits &= bits - 1;
         const uint32_t k = std::min<uint32_t>(step - last_[e], kDecayTable - 1);
         last_[e] = step;
@@ -531,6 +604,7 @@ void SparseAdam::update(float* p, float* g, uint64_t* touched_bits, int64_t leve
       }
     }
   });
+  return updated;
 }
 
 }  // namespace ngpmpc::recon

@@ -48,24 +48,31 @@ TEST(OccupancyGrid, TheForegroundCubeMapsLinearlyAndTheOutsideIsContracted) {
   EXPECT_GE(grid.cascadeOf(beyond), 2);
 }
 
+// Marches o + t d from t0 at the grid's fine step into scratch buffers; returns the count.
+int64_t marchCount(const OccupancyGrid& grid, const float* o, const float* d, float t0, int64_t max,
+                   int64_t* fg = nullptr) {
+  std::vector<float> unit(3 * static_cast<size_t>(max)), t(static_cast<size_t>(max)),
+      dt(static_cast<size_t>(max));
+  return grid.march(o, d, t0, max, grid.minStep(), unit.data(), t.data(), dt.data(), fg);
+}
+
 TEST(OccupancyGrid, AFreshGridSamplesTheForegroundAtTheFineStep) {
   const OccupancyGrid grid(smallGrid(), unitBox());
   const float o[3] = {-3, 0.01f, 0.02f}, d[3] = {1, 0, 0};
   int64_t fg = 0;
   const float t0 = grid.rayStart(o, d);
   EXPECT_NEAR(t0, 2.5f, 1e-5f);  // where the ray enters the foreground cube
-  const int64_t n =
-      grid.march<false>(o, d, t0, 100000, grid.minStep(), nullptr, nullptr, nullptr, &fg);
+  const int64_t n = marchCount(grid, o, d, t0, 100000, &fg);
   // One sample per fine step across the unit cube, then a few through the outer cascade.
   EXPECT_NEAR(double(fg), 1.0 / grid.minStep(), 2.0);
   EXPECT_GT(n, fg);
   std::vector<float> unit(3 * n), t(n), dt(n);
-  EXPECT_EQ(grid.march<true>(o, d, t0, n, grid.minStep(), unit.data(), t.data(), dt.data()), n);
+  EXPECT_EQ(grid.march(o, d, t0, n, grid.minStep(), unit.data(), t.data(), dt.data()), n);
   for (int64_t i = 1; i < n; ++i) EXPECT_GT(t[i], t[i - 1]);
   EXPECT_FLOAT_EQ(dt[0], grid.minStep());
   // A ray that misses every cascade has no samples.
   const float away[3] = {0, 0, 1};
-  EXPECT_EQ(grid.march<false>(o, away, 0.1f, 1000, grid.minStep(), nullptr, nullptr, nullptr), 0);
+  EXPECT_EQ(marchCount(grid, o, away, 0.1f, 1000), 0);
 }
 
 TEST(OccupancyGrid, AnUpdateSwitchesOffEmptyCellsAndKeepsDenseOnes) {
@@ -83,8 +90,7 @@ TEST(OccupancyGrid, AnUpdateSwitchesOffEmptyCellsAndKeepsDenseOnes) {
   EXPECT_LT(grid.occupiedShare(), 0.05);
   const float o[3] = {-3, 0.01f, 0.02f}, d[3] = {1, 0, 0};
   int64_t fg = 0;
-  grid.march<false>(o, d, grid.rayStart(o, d), 100000, grid.minStep(), nullptr, nullptr, nullptr,
-                    &fg);
+  marchCount(grid, o, d, grid.rayStart(o, d), 100000, &fg);
   // Only the cells around the centre are sampled: about 0.2 of the cube's side, within the
   // cells' size.
   EXPECT_GT(fg, 0);
@@ -94,9 +100,7 @@ TEST(OccupancyGrid, AnUpdateSwitchesOffEmptyCellsAndKeepsDenseOnes) {
   empty.update(true, 50,
                [](const float*, int64_t n, float* sigma) { std::fill(sigma, sigma + n, 0.f); });
   EXPECT_EQ(empty.occupiedShare(), 0.0);
-  EXPECT_EQ(empty.march<false>(o, d, empty.rayStart(o, d), 1000, empty.minStep(), nullptr, nullptr,
-                               nullptr),
-            0);
+  EXPECT_EQ(marchCount(empty, o, d, empty.rayStart(o, d), 1000), 0);
 }
 
 TEST(OccupancyGrid, DuringTheWarmUpNothingIsSkipped) {

@@ -119,7 +119,7 @@ TEST(MlpGemm, MatchesEigen) {
     for (int64_t i = 0; i < m.size(); ++i) m.data()[i] = u(rng);
     return m;
   };
-  for (const int M : {16, 32, 64, 80})
+  for (const int M : {16, 32, 48, 64, 80, 112})
     for (const int K : {1, 3, 16, 33})
       for (const int n : {1, 5, 6, 7, 13, 25, 30}) {
         const MatrixXf A = random(M, K), X = random(K + 2, n + 3), mask = random(M + 1, n);
@@ -160,7 +160,8 @@ TEST_P(SparseAdamFeatures, MatchesDenseAdamWhenEveryEntryIsTouched) {
     for (float& v : grad) v = g(rng);
     std::vector<float> sparse_grad = grad;
     d.update(dense.data(), grad.data(), entries * F, c, 1e-2, step);
-    s.update(sparse.data(), sparse_grad.data(), bits.data(), entries, 0, c, 1e-2, step);
+    ASSERT_EQ(s.update(sparse.data(), sparse_grad.data(), bits.data(), entries, 0, c, 1e-2, step),
+              entries);
     // The sparse update leaves the gradient buffer zeroed and the bits clear.
     for (float v : sparse_grad) ASSERT_EQ(v, 0.f);
     ASSERT_EQ(bits[0], 0u);
@@ -170,6 +171,55 @@ TEST_P(SparseAdamFeatures, MatchesDenseAdamWhenEveryEntryIsTouched) {
 }
 
 INSTANTIATE_TEST_SUITE_P(FeatureCounts, SparseAdamFeatures, ::testing::Values(1, 2, 3, 4, 8));
+
+// A word with many entries marked is updated whole. Step 1 marks all of word 0; step 2 every
+// third of them, so the others hold moments when their word is updated whole: they must stay
+// exactly where step 1 left them. A sparse word and the part-used last word beside it take the
+// per-entry path. Every marked entry moves as dense Adam moves it alone.
+TEST(SparseAdam, AWholeWordUpdateLeavesItsUnmarkedEntriesAlone) {
+  const int entries = 150, F = 2;
+  std::vector<std::vector<int>> marked(2);
+  for (int e = 0; e < 64; ++e) marked[0].push_back(e);
+  for (int e = 0; e < 64; e += 3) marked[1].push_back(e);  // 22 of word 0
+  for (auto& m : marked) {
+    m.push_back(70);
+    for (int e = 128; e < 150; ++e) m.push_back(e);  // the last word, 22 of its 22
+  }
+  std::vector<float> params(entries * F, 0.5f), after_first;
+  SparseAdam s(entries, F);
+  const AdamConfig c;
+  auto gradient = [](uint32_t step, int i) { return 0.1f * float(step) + 0.01f * float(i); };
+  for (uint32_t step = 1; step <= 2; ++step) {
+    std::vector<float> grad(entries * F, 0.f);
+    std::vector<uint64_t> bits(3, 0);
+    for (int e : marked[step - 1]) {
+      bits[size_t(e >> 6)] |= uint64_t(1) << (e & 63);
+      for (int f = 0; f < F; ++f) grad[e * F + f] = gradient(step, e * F + f);
+    }
+    ASSERT_EQ(s.update(params.data(), grad.data(), bits.data(), entries, 0, c, 1e-2, step),
+              int64_t(marked[step - 1].size()));
+    for (float g : grad) ASSERT_EQ(g, 0.f);
+    if (step == 1) after_first = params;
+  }
+  auto in = [](const std::vector<int>& m, int e) {
+    return std::find(m.begin(), m.end(), e) != m.end();
+  };
+  for (int e = 0; e < entries; ++e)
+    for (int f = 0; f < F; ++f) {
+      const int i = e * F + f;
+      if (!in(marked[1], e)) {
+        EXPECT_EQ(params[i], in(marked[0], e) ? after_first[i] : 0.5f) << e;
+        continue;
+      }
+      std::vector<float> one = {0.5f};
+      DenseAdam d(1);
+      for (uint32_t step = 1; step <= 2; ++step) {
+        std::vector<float> g = {gradient(step, i)};
+        d.update(one.data(), g.data(), 1, c, 1e-2, step);
+      }
+      EXPECT_NEAR(params[i], one[0], 1e-6f) << e;
+    }
+}
 
 // Entries marked in three different words of the bit set, one of them the last, part-used
 // word: only they move (each as dense Adam would move it alone), their gradients are zeroed, and
@@ -184,7 +234,8 @@ TEST(SparseAdam, UpdatesOnlyTheMarkedEntries) {
   const std::vector<float> grad_before = grad;
   SparseAdam s(entries, F);
   AdamConfig c;
-  s.update(params.data(), grad.data(), bits.data(), entries, 0, c, 1e-2, 1);
+  EXPECT_EQ(s.update(params.data(), grad.data(), bits.data(), entries, 0, c, 1e-2, 1),
+            int64_t(marked.size()));
   for (uint64_t w : bits) EXPECT_EQ(w, 0u);
   for (int e = 0; e < entries; ++e) {
     const bool is_marked = std::find(marked.begin(), marked.end(), e) != marked.end();

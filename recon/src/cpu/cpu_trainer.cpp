@@ -209,10 +209,13 @@ void CpuTrainer::applyUpdates(int64_t rays, int64_t compacted, double lr) {
   const auto hash_end = std::chrono::steady_clock::now();
   AdamConfig adam;
   adam.learning_rate = lr;
+  std::atomic<int64_t> updated{0};
   parallelFor(levels, [&](int64_t l) {
-    hash_adam_.update(encoding_.parameters().data(), hash_grad_.data(), touched_bits_[l].data(),
-                      encoding_.levelSize(int(l)), encoding_.levelOffset(int(l)), adam, lr, step);
+    updated += hash_adam_.update(encoding_.parameters().data(), hash_grad_.data(),
+                                 touched_bits_[l].data(), encoding_.levelSize(int(l)),
+                                 encoding_.levelOffset(int(l)), adam, lr, step);
   });
+  stats_.hash_entries_updated = updated;
   AdamConfig mlp = adam;
   mlp.weight_decay = config_.mlp_weight_decay;
   size_t wi = 0;

@@ -90,8 +90,7 @@ class OccupancyGrid {
   /// Marches the ray o + t d from `t_start` through the cascades: a sample of step `dt_min` in
   /// each occupied foreground cell (longer ones outside it), empty cells skipped, at most `max`
   /// samples; stops once the grid's optical depth estimate passes 20. Writes unit-cube points,
-  /// t and dt when kWrite, and returns the count (and the foreground samples in `foreground`).
-  template <bool kWrite>
+  /// t and dt, and returns the count (and the foreground samples in `foreground`).
   int64_t march(const float* o, const float* d, float t_start, int64_t max, float dt_min,
                 float* unit, float* t_out, float* dt_out, int64_t* foreground = nullptr) const {
     int64_t n_fg = 0;
@@ -127,11 +126,9 @@ class OccupancyGrid {
         const float dt = c == 0 ? dt_min
                                 : std::clamp(t * float(config_.cone_angle), lower,
                                              std::max(lower, cell_size * sqrt3));
-        if constexpr (kWrite) {
-          toUnit(p, &unit[3 * n]);
-          t_out[n] = t;
-          dt_out[n] = dt;
-        }
+        toUnit(p, &unit[3 * n]);
+        t_out[n] = t;
+        dt_out[n] = dt;
         ++n;
         n_fg += c == 0;
         t += dt;

@@ -27,8 +27,8 @@ int64_t CpuTrainer::marchBatch(RayBatch& b, int64_t rays, int64_t max, float dt_
       // about `target` foreground samples: early in training (while the occupancy grid is still
       // mostly full) a batch then holds many more rays, which is what clears empty space.
       for (int round = 0;; ++round) {
-        n = occupancy_.march<true>(&b.origin[3 * r], &b.dir[3 * r], b.t_start[r], max, step,
-                                   &a.unit[3 * used], &a.t[used], &a.dt[used], &fg);
+        n = occupancy_.march(&b.origin[3 * r], &b.dir[3 * r], b.t_start[r], max, step,
+                             &a.unit[3 * used], &a.t[used], &a.dt[used], &fg);
         if (round == 3 || target <= 0 || fg <= target + target / 4) break;
         step *= float(fg) / float(target);
       }

@@ -157,8 +157,10 @@ class SparseAdam {
   SparseAdam(int64_t entries, int features, double beta1 = 0.9, double beta2 = 0.99);
   /// Updates the entries of one level (`level_entries` of them, from entry_offset on) whose bit
   /// is set in touched_bits, in index order, then zeroes their gradients and clears the bits.
-  void update(float* params, float* grad, uint64_t* touched_bits, int64_t level_entries,
-              int64_t entry_offset, const AdamConfig& c, double lr, uint32_t step);
+  /// The gradients of the entries not marked must be zero (as the encoding's backward leaves
+  /// them). Returns the number of entries updated.
+  int64_t update(float* params, float* grad, uint64_t* touched_bits, int64_t level_entries,
+                 int64_t entry_offset, const AdamConfig& c, double lr, uint32_t step);
 
  private:
   static constexpr int kDecayTable = 4096;

@@ -104,13 +104,14 @@ struct SceneBox {
 
 struct TrainingStats {
   int iteration = 0;
-  double loss = 0;            ///< mean squared error of the last batch (sRGB in [0, 1])
-  double loss_ema = 0;        ///< exponential moving average over batches
-  double psnr = 0;            ///< of loss_ema
-  int rays = 0;               ///< in the last batch
-  int64_t samples = 0;        ///< marched in the last batch
-  int64_t compacted = 0;      ///< of those, before transmittance fell below the stop
-  double occupied_share = 1;  ///< of the cascade-0 occupancy cells
+  double loss = 0;                   ///< mean squared error of the last batch (sRGB in [0, 1])
+  double loss_ema = 0;               ///< exponential moving average over batches
+  double psnr = 0;                   ///< of loss_ema
+  int rays = 0;                      ///< in the last batch
+  int64_t samples = 0;               ///< marched in the last batch
+  int64_t compacted = 0;             ///< of those, before transmittance fell below the stop
+  int64_t hash_entries_updated = 0;  ///< hash-table entries sparse Adam updated in the last step
+  double occupied_share = 1;         ///< of the cascade-0 occupancy cells
   double samples_per_second = 0;
   double mean_pose_correction_m = 0, mean_pose_correction_deg = 0;
   double mean_abs_log_exposure = 0;  ///< of the per-frame exposure gains
