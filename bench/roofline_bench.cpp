@@ -3,8 +3,9 @@
 //
 //   - FP32 fused multiply-add throughput (16 independent vector accumulators);
 //   - bf16 dot-product throughput (VDPBF16PS), where the CPU has AVX-512 BF16;
-//   - random reads of 16-byte table rows (one hash level at 4 features: 2^19 rows, 8 MiB), in
-//     groups of 16 samples x 8 corners with a prefetch one group ahead, as the encoding reads;
+//   - random reads of table rows of one hash level (2^19 rows of 2 features, 8 bytes, 4 MiB: the
+//     default; and of 4 features, 16 bytes, 8 MiB), in groups of 16 samples x 8 corners with a
+//     prefetch one group ahead, as the encoding reads;
 //   - random read-modify-writes of such rows (the encoding's backward);
 //   - streaming: four arrays read and written in place (sparse Adam's parameters, moments and
 //     gradients).
@@ -85,10 +86,10 @@ constexpr double kBf16FlopPerRep = 256.0 * 16 * 32 * 2;
 #endif
 
 constexpr int64_t kRows = int64_t(1) << 19;  // one hash level
-constexpr int kF = 4;
 constexpr int kGroup = 16, kCorners = 8;
 constexpr int64_t kSamples = 1 << 14;  // per repetition
 
+template <int kF>
 struct Table {
   std::vector<float> rows = std::vector<float>(size_t(kRows) * kF, 1e-3f);
   std::vector<uint32_t> index;
@@ -99,8 +100,8 @@ struct Table {
 };
 
 // Rows per repetition: kSamples x kCorners, read (or read and written with kWrite).
-template <bool kWrite>
-double tableLoop(Table& t, int64_t reps) {
+template <bool kWrite, int kF>
+double tableLoop(Table<kF>& t, int64_t reps) {
   float sum = 0;
   float* rows = t.rows.data();
   const uint32_t* index = t.index.data();
@@ -110,7 +111,7 @@ double tableLoop(Table& t, int64_t reps) {
         for (int c = 0; c < kGroup * kCorners; ++c)
           __builtin_prefetch(rows + size_t(index[(s0 + kGroup) * kCorners + c]) * kF, kWrite);
       for (int q = 0; q < kGroup; ++q) {
-        float acc[kF] = {0, 0, 0, 0};
+        float acc[kF] = {};
         for (int c = 0; c < kCorners; ++c) {
           float* e = rows + size_t(index[(s0 + q) * kCorners + c]) * kF;
           for (int f = 0; f < kF; ++f) {
@@ -153,9 +154,13 @@ int main(int argc, char** argv) {
   bench::printMachine("roofline_bench");
   const int all = tbb::this_task_arena::max_concurrency();
   volatile double sink = 0;
-  std::vector<Table> tables;
+  std::vector<Table<2>> tables2;
+  std::vector<Table<4>> tables4;
   std::vector<Streams> streams(static_cast<size_t>(all));
-  for (int t = 0; t < all; ++t) tables.emplace_back(uint64_t(t) + 1);
+  for (int t = 0; t < all; ++t) {
+    tables2.emplace_back(uint64_t(t) + 1);
+    tables4.emplace_back(uint64_t(t) + 1);
+  }
   std::printf("| bound | 1 core | %d cores |\n| --- | --- | --- |\n", all);
   auto row = [&](const char* name, double scale, const char* unit, auto&& work) {
     const double one = rate(1, work) * scale, many = rate(all, work) * scale;
@@ -169,10 +174,14 @@ int main(int argc, char** argv) {
 #else
   std::printf("| bf16 dot products | not built (no AVX-512 BF16) | |\n");
 #endif
+  row("random 8-byte row reads, 4 MiB table", kRowsPerRep / 1e6, "M rows/s",
+      [&](int t, int64_t reps) { sink = sink + tableLoop<false>(tables2[size_t(t)], reps); });
+  row("random 8-byte row read-modify-writes, 4 MiB table", kRowsPerRep / 1e6, "M rows/s",
+      [&](int t, int64_t reps) { sink = sink + tableLoop<true>(tables2[size_t(t)], reps); });
   row("random 16-byte row reads, 8 MiB table", kRowsPerRep / 1e6, "M rows/s",
-      [&](int t, int64_t reps) { sink = sink + tableLoop<false>(tables[size_t(t)], reps); });
+      [&](int t, int64_t reps) { sink = sink + tableLoop<false>(tables4[size_t(t)], reps); });
   row("random 16-byte row read-modify-writes, 8 MiB table", kRowsPerRep / 1e6, "M rows/s",
-      [&](int t, int64_t reps) { sink = sink + tableLoop<true>(tables[size_t(t)], reps); });
+      [&](int t, int64_t reps) { sink = sink + tableLoop<true>(tables4[size_t(t)], reps); });
   row("streaming, 4 arrays of 8 MiB read and written", kStreamBytesPerRep / 1e9, "GB/s",
       [&](int t, int64_t reps) { sink = sink + streamLoop(streams[size_t(t)], reps); });
   return 0;

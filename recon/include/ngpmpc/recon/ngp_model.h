@@ -1,12 +1,13 @@
 #pragma once
 // The parts of an instant-NGP style radiance field, written for a CPU: the multiresolution hash
-// encoding, bias-free ReLU MLPs evaluated as Eigen GEMMs on column blocks of samples, the
-// spherical-harmonics view encoding and Adam (dense for the MLPs, sparse and lazy for the hash
-// tables). Written by hand because no Debian library offers a CPU hash-grid NeRF; the linear
-// algebra inside is Eigen's.
+// encoding, bias-free ReLU MLPs evaluated on column blocks of samples, the spherical-harmonics
+// view encoding and Adam (dense for the MLPs, sparse and lazy for the hash tables). Written by
+// hand because no Debian library offers a CPU hash-grid NeRF. The MLPs' products go through
+// register-tiled kernels for their shapes (recon/src/mlp_gemm.h), the rest through Eigen.
 //
 // Layouts: a batch of n samples is a column-major matrix with one column per sample, so a block
-// of consecutive samples is a contiguous `leftCols`/`middleCols` view and every layer is one GEMM.
+// of consecutive samples is a contiguous `leftCols`/`middleCols` view and every layer is one
+// matrix product.
 
 #include <Eigen/Core>
 #include <cstdint>
