@@ -298,12 +298,13 @@ int64_t Mlp::parameterCount() const {
   return n;
 }
 
-Mlp::Workspace Mlp::makeWorkspace(int capacity) const {
+Mlp::Workspace Mlp::makeWorkspace(int capacity, bool for_backward) const {
   Workspace ws;
-  for (int l = 0; l < hiddenLayers(); ++l) {
+  for (int l = 0; l < hiddenLayers(); ++l)
     ws.hidden.emplace_back(MatrixXf::Zero(hidden_, capacity));
+  if (!for_backward) return ws;
+  for (int l = 0; l < hiddenLayers(); ++l)
     ws.d_hidden.emplace_back(MatrixXf::Zero(hidden_, capacity));
-  }
   for (const MatrixXf& w : weights_) {
     ws.d_weights.emplace_back(MatrixXf::Zero(w.rows(), w.cols()));
     ws.transposed.emplace_back(MatrixXf::Zero(w.cols(), w.rows()));
@@ -369,6 +370,8 @@ void Mlp::forward(const Eigen::Ref<const MatrixXf>& in, Eigen::Ref<MatrixXf> out
 void Mlp::backward(const Eigen::Ref<const MatrixXf>& in, const Eigen::Ref<const MatrixXf>& d_out,
                    int n, Workspace& ws, Eigen::Ref<MatrixXf>* d_in) const {
   const int layers = hiddenLayers();
+  if (ws.d_weights.size() != weights_.size())
+    throw std::logic_error("Mlp::backward: the workspace was made for forward passes only");
   weightGradient(d_out, ws.hidden[layers - 1], n, ws.d_weights[layers]);
   for (int l = layers - 1; l >= 0; --l) {
     // ReLU: no gradient where the activation was clamped to zero.

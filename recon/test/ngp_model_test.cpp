@@ -6,7 +6,6 @@
 #include <algorithm>
 #include <cmath>
 #include <fstream>
-#include <limits>
 #include <random>
 
 #include "mlp_gemm.h"
@@ -44,8 +43,22 @@ TEST_P(HashEncodingGradients, MatchFiniteDifferences) {
   std::uniform_real_distribution<float> u(0.02f, 0.98f), g(-1.f, 1.f);
   for (float& p : e.parameters()) p = g(rng);  // large enough for the position gradient
   const int n = 40;
+  // Coordinates at least two finite-difference steps from every level's cell faces, so that a
+  // central difference never crosses a kink of the trilinear interpolation.
+  const float h_xyz = 1e-4f;
+  auto clearOfFaces = [&](float v) {
+    for (int l = 0; l < e.levels(); ++l) {
+      const double pos = double(v) * e.resolution(l) + 0.5, frac = pos - std::floor(pos);
+      const double margin = 2.0 * h_xyz * e.resolution(l);
+      if (frac < margin || frac > 1.0 - margin) return false;
+    }
+    return true;
+  };
   std::vector<float> xyz(3 * n);
-  for (float& v : xyz) v = u(rng);
+  for (float& v : xyz) {
+    v = u(rng);
+    while (!clearOfFaces(v)) v = u(rng);
+  }
   MatrixXf weight(e.outputDims(), n);
   for (int64_t i = 0; i < weight.size(); ++i) weight.data()[i] = g(rng);
 
@@ -87,21 +100,16 @@ TEST_P(HashEncodingGradients, MatchFiniteDifferences) {
     ++checked;
   }
   EXPECT_GT(checked, 100);
-  // Positions: trilinear interpolation is smooth inside a cell, and a small step stays inside it
-  // on at least one side. A point within h of a cell face of some level sits on a kink, where
-  // the gradient is its own cell's one-sided difference.
-  const double here = encodingLoss(e, xyz, weight);
+  // Positions: trilinear interpolation is smooth inside a cell; a small step stays inside.
   for (int i = 0; i < 3 * n; i += 5) {
     const float keep = xyz[i];
-    const float h = 1e-4f;
+    const float h = h_xyz;
     xyz[i] = keep + h;
     const double up = encodingLoss(e, xyz, weight);
     xyz[i] = keep - h;
     const double down = encodingLoss(e, xyz, weight);
     xyz[i] = keep;
-    double best = std::numeric_limits<double>::infinity(), fd = 0;
-    for (const double d : {(up - down) / (2 * h), (up - here) / h, (here - down) / h})
-      if (std::abs(d - d_xyz_total[i]) < best) best = std::abs(d - d_xyz_total[i]), fd = d;
+    const double fd = (up - down) / (2 * h);
     EXPECT_NEAR(d_xyz_total[i], fd, 0.02 * std::max(1.0, std::abs(fd))) << "coordinate " << i;
   }
 }
@@ -274,7 +282,7 @@ TEST(Mlp, GradientsMatchFiniteDifferences) {
   for (int64_t i = 0; i < in.size(); ++i) in.data()[i] = g(rng);
   for (int64_t i = 0; i < weight.size(); ++i) weight.data()[i] = g(rng);
   auto loss = [&](const Mlp& m, const MatrixXf& x) {
-    Mlp::Workspace ws = m.makeWorkspace(n);
+    Mlp::Workspace ws = m.makeWorkspace(n, /*for_backward=*/false);
     MatrixXf out(3, n);
     m.forward(x, out, n, ws);
     return double((out.array() * weight.array()).sum());
@@ -283,6 +291,12 @@ TEST(Mlp, GradientsMatchFiniteDifferences) {
   MatrixXf out(3, n), d_in(5, n);
   mlp.forward(in, out, n, ws);
   Eigen::Ref<MatrixXf> d_in_ref(d_in);
+  // A forward-only workspace gives the same outputs and refuses backward.
+  Mlp::Workspace forward_only = mlp.makeWorkspace(n, /*for_backward=*/false);
+  MatrixXf out_forward_only(3, n);
+  mlp.forward(in, out_forward_only, n, forward_only);
+  EXPECT_EQ(out_forward_only, out);
+  EXPECT_THROW(mlp.backward(in, weight, n, forward_only, &d_in_ref), std::logic_error);
   mlp.backward(in, weight, n, ws, &d_in_ref);
   const double h = 1e-3;
   for (size_t l = 0; l < mlp.weights().size(); ++l)

@@ -66,7 +66,7 @@ CpuTrainer::CpuTrainer(const TrainerConfig& config, TrainingData data, const Sce
     }
   active_levels_ = encoding_.levels();
   for (int64_t b = 0; b < kOccupancyLanes; ++b)
-    occ_ws_.push_back(density_mlp_.makeWorkspace(kBlock));
+    occ_ws_.push_back(density_mlp_.makeWorkspace(kBlock, /*for_backward=*/false));
   occ_enc_.assign(kOccupancyLanes, MatrixXf::Zero(encoding_.outputDims(), kBlock));
   occ_out_.assign(kOccupancyLanes, MatrixXf::Zero(density_mlp_.outputs(), kBlock));
 

@@ -11,7 +11,8 @@
 // the hash tables (sparse Adam over touched entries), the background and the per-frame
 // corrections.
 //
-// Every buffer is sized when the trainer is built; a step allocates nothing. Work is split into
+// Every buffer is sized when the trainer is built, but for the march arenas, which grow over the
+// first steps to the largest chunk seen and then keep their size. Work is split into
 // fixed blocks of samples whose partial results are reduced in a fixed order, so the result does
 // not depend on the number of threads.
 //

@@ -14,7 +14,7 @@ void CpuTrainer::density(const float* xyz, int64_t n, float* sigma) const {
   constexpr int64_t kSpan = 64 * kBlock;
   const int64_t spans = (n + kSpan - 1) / kSpan;
   parallelFor(spans, [&](int64_t sp) {
-    Mlp::Workspace ws = density_mlp_.makeWorkspace(kBlock);
+    Mlp::Workspace ws = density_mlp_.makeWorkspace(kBlock, /*for_backward=*/false);
     MatrixXf enc(encoding_.outputDims(), kBlock), out(density_mlp_.outputs(), kBlock);
     std::vector<float> unit(3 * kBlock);
     for (int64_t s0 = sp * kSpan; s0 < std::min(n, (sp + 1) * kSpan); s0 += kBlock) {

@@ -48,7 +48,7 @@ void RayBatch::allocate(int64_t rays, int64_t samples, const Mlp& dmlp, const Ml
   dws.clear();
   cws.clear();
   for (int64_t b = 0; b < blocks; ++b) {
-    mws.push_back(dmlp.makeWorkspace(kBlock));
+    mws.push_back(dmlp.makeWorkspace(kBlock, /*for_backward=*/false));
     dws.push_back(dmlp.makeWorkspace(kBlock));
     cws.push_back(cmlp.makeWorkspace(kBlock));
   }

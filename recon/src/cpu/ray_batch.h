@@ -1,7 +1,8 @@
 #pragma once
 // The buffers of one forward and backward pass over a batch of rays (the rays, their marched
 // samples, the compacted samples that reach the colour network, and the gradients), sized once
-// when the trainer is built so that a step allocates nothing.
+// when the trainer is built (the march arenas grow to the largest chunk seen, then keep their
+// size), so that a step after the first few allocates nothing.
 
 #include <algorithm>
 #include <cstdint>

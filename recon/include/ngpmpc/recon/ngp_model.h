@@ -95,7 +95,9 @@ class Mlp {
     std::vector<MatrixXf> d_weights;
     std::vector<MatrixXf> transposed;  ///< each layer's weights transposed, for backward
   };
-  Workspace makeWorkspace(int capacity) const;
+  /// Scratch for blocks of up to `capacity` samples; without `for_backward` only the
+  /// activations, which is all forward() needs (backward() then throws std::logic_error).
+  Workspace makeWorkspace(int capacity, bool for_backward = true) const;
 
   /// out (outputs x n) = MLP(in (inputs x n)); keeps the activations in `ws`.
   void forward(const Eigen::Ref<const MatrixXf>& in, Eigen::Ref<MatrixXf> out, int n,
