@@ -3,6 +3,7 @@
 // a command reports bad input by throwing std::runtime_error with a one-line reason.
 
 #include <CLI/CLI.hpp>
+#include <filesystem>
 #include <functional>
 
 namespace ngpmpc::cli {
@@ -18,5 +19,10 @@ Runner addFitSpheresCommand(CLI::App& app);
 Runner addEvalControlCommand(CLI::App& app);
 Runner addReconstructCommand(CLI::App& app);
 Runner addBoardViewsCommand(CLI::App& app);
+Runner addMakeSceneCommand(CLI::App& app);
+Runner addEvalSuiteCommand(CLI::App& app);
+
+/// The YCB meshes of the shared data folder beside the source tree.
+std::filesystem::path defaultYcbDir();
 
 }  // namespace ngpmpc::cli

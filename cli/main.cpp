@@ -33,6 +33,7 @@ int main(int argc, char** argv) {
   add(&ngpmpc::cli::addDemoCommand);
   add(&ngpmpc::cli::addFitSpheresCommand);
   add(&ngpmpc::cli::addEvalControlCommand);
+  add(&ngpmpc::cli::addMakeSceneCommand);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

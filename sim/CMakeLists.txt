@@ -14,7 +14,8 @@ add_library(ngpmpc_sim STATIC
   src/trajectory.cpp
   src/winding_number.cpp
   src/wrist_camera.cpp
-  src/board_views.cpp)
+  src/board_views.cpp
+  src/scene_generator.cpp)
 target_include_directories(ngpmpc_sim PUBLIC include)
 target_link_libraries(ngpmpc_sim
   PUBLIC ngpmpc_common ngpmpc_model ngpmpc_robot ngpmpc_bridge Eigen3::Eigen nlohmann_json::nlohmann_json embree opencv_core
@@ -26,6 +27,7 @@ if(NGPMPC_BUILD_TESTS)
   ngpmpc_add_test(NAME sim_test LABELS unit
     SOURCES test/shapes_test.cpp test/scene_test.cpp test/mesh_shape_test.cpp
             test/ground_truth_test.cpp test/renderer_test.cpp test/texture_test.cpp
+            test/scene_generator_test.cpp
     LIBS ngpmpc_sim TBB::tbb opencv_imgcodecs)
   # The Table I metrics on the full 6.75 M-point grid of a bundled scene.
   ngpmpc_add_test(NAME sim_metrics_test LABELS slow SOURCES test/metrics_test.cpp

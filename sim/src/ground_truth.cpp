@@ -14,6 +14,35 @@ double boxSignedDistance(const Eigen::AlignedBox3d& box, const Eigen::Vector3d& 
   return q.cwiseMax(0.0).norm() + std::min(q.maxCoeff(), 0.0);
 }
 
+namespace {
+
+// Depth of a point inside an upright box or cylinder `a` that carries glued objects on its top
+// face: the top face is surface only outside their footprints, so under a footprint the
+// nearest top-face point lies on the footprint's edge. The sides and the base (unless glued)
+// count as usual. The supported objects' walls rise from those same edges, so they are never
+// nearer.
+double supporterDepth(const SceneObject& a, const std::vector<SceneObject>& objects,
+                      const Eigen::Vector3d& p) {
+  Footprint f;
+  uprightFootprint(a, &f);
+  const Eigen::Vector2d xy = p.head<2>();
+  double depth = f.depthInside(xy);
+  if (!a.gluedBase()) depth = std::min(depth, p.z() - f.base_z);
+  const double below_top = f.top_z - p.z();
+  double to_top = below_top;
+  for (int s : a.supports) {
+    Footprint g;
+    uprightFootprint(objects[size_t(s)], &g);
+    if (g.contains(xy)) {
+      to_top = std::hypot(below_top, g.depthInside(xy));
+      break;  // footprints on one face are disjoint
+    }
+  }
+  return std::min(depth, to_top);
+}
+
+}  // namespace
+
 double GroundTruth::tableDistance(const Eigen::Vector3d& p) const {
   return boxSignedDistance(scene_.table.box(), p);
 }
@@ -32,8 +61,10 @@ double GroundTruth::signedDistance(const Eigen::Vector3d& p) const {
   auto visit = [&](size_t i, double to_bounds) {
     if (to_bounds > 0 && to_bounds >= best) return false;
     const SceneObject& o = scene_.objects[i];
-    best = std::min(best, o.shape->signedDistance(o.T_base_object.inverse() * p,
-                                                  /*open_base=*/o.on_table, /*bound=*/best));
+    double d = o.shape->signedDistance(o.T_base_object.inverse() * p,
+                                       /*open_base=*/o.gluedBase(), /*bound=*/best);
+    if (d < 0 && !o.supports.empty()) d = -supporterDepth(o, scene_.objects, p);
+    best = std::min(best, d);
     return true;
   };
   for (size_t k = 0; k < m; ++k)

@@ -127,7 +127,7 @@ RayHit Renderer::cast(const Vector3d& origin, const Vector3d& direction) const {
   return castWithGeom(origin, direction, &geom);
 }
 
-Vector3d Renderer::shade(const RayHit& hit, unsigned geom) const {
+Vector3d Renderer::shade(const RayHit& hit, unsigned geom, const Vector3d& view_dir) const {
   if (!hit.hit) return background_;
   const Surface& s = surfaces_[geom];
   const Vector3d rho = albedo(s.material, s.texture_scale * (s.T_local_base * hit.point));
@@ -144,7 +144,14 @@ Vector3d Renderer::shade(const RayHit& hit, unsigned geom) const {
   }
   // Ambient from a bright sky above and a dimmer room below.
   const double ambient = options_.ambient * (0.7 + 0.3 * hit.normal.z());
-  return rho * (ambient + options_.light_intensity * direct);
+  Vector3d colour = rho * (ambient + options_.light_intensity * direct);
+  if (s.material.specular > 0 && direct > 0) {
+    // A white highlight about the half vector: moves with the viewpoint, unlike the albedo.
+    const Vector3d half = (light_dir_ - view_dir).normalized();
+    const double lobe = std::pow(std::max(0.0, hit.normal.dot(half)), options_.shininess);
+    colour += Vector3d::Constant(s.material.specular * options_.light_intensity * lobe);
+  }
+  return colour;
 }
 
 RenderedView Renderer::render(const CameraIntrinsics& camera, const Eigen::Isometry3d& T) const {
@@ -169,14 +176,14 @@ RenderedView Renderer::render(const CameraIntrinsics& camera, const Eigen::Isome
             id[u] = centre.object;
             Vector3d colour = Vector3d::Zero();
             if (n == 1) {
-              colour = shade(centre, geom);
+              colour = shade(centre, geom, d_centre.normalized());
             } else {
               for (int a = 0; a < n; ++a)
                 for (int b = 0; b < n; ++b) {
                   const Eigen::Vector2d px(u + (a + 0.5) / n, v + (b + 0.5) / n);
                   const Vector3d d = T.linear() * camera.ray(px);
                   const RayHit h = castWithGeom(origin, d, &geom);
-                  colour += shade(h, geom);
+                  colour += shade(h, geom, d.normalized());
                 }
               colour /= double(n * n);
             }

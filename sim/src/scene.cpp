@@ -109,6 +109,11 @@ Material readMaterial(const Reader& r, const Eigen::Vector3d& default_color) {
       r.fail("seed", "must be an integer in [0, 2^32)");
     m.seed = uint32_t(s);
   }
+  if (r.has("specular")) {
+    m.specular = r.number("specular");
+    if (m.specular < 0 || m.specular > 1)
+      r.fail("specular", "must be in [0, 1] (got " + Reader::fmt(m.specular) + ")");
+  }
   return m;
 }
 
@@ -212,6 +217,84 @@ Eigen::Isometry3d poseFromRpyDeg(const Eigen::Vector3d& position, const Eigen::V
   return T;
 }
 
+bool uprightFootprint(const SceneObject& o, Footprint* f) {
+  const Eigen::Matrix3d& R = o.T_base_object.linear();
+  if ((R.col(2) - Eigen::Vector3d::UnitZ()).norm() > 1e-9) return false;
+  const Eigen::Vector3d t = o.T_base_object.translation();
+  f->centre = t.head<2>();
+  f->yaw = std::atan2(R(1, 0), R(0, 0));
+  f->base_z = t.z();
+  if (const auto* box = dynamic_cast<const BoxShape*>(o.shape.get())) {
+    f->disc = false;
+    f->half = 0.5 * box->size().head<2>();
+    f->top_z = t.z() + box->size().z();
+    return true;
+  }
+  const auto* rev = dynamic_cast<const RevolvedShape*>(o.shape.get());
+  if (rev && rev->kind() == RevolvedShape::Kind::kCylinder) {
+    f->disc = true;
+    f->radius = rev->radius();
+    f->top_z = t.z() + rev->height();
+    return true;
+  }
+  return false;
+}
+
+bool Footprint::contains(const Eigen::Vector2d& p, double margin) const {
+  const Eigen::Vector2d d = p - centre;
+  if (disc) return d.norm() <= radius + margin;
+  const Eigen::Vector2d u = Eigen::Rotation2Dd(-yaw) * d;
+  return std::abs(u.x()) <= half.x() + margin && std::abs(u.y()) <= half.y() + margin;
+}
+
+double Footprint::depthInside(const Eigen::Vector2d& p) const {
+  const Eigen::Vector2d d = p - centre;
+  if (disc) return radius - d.norm();
+  const Eigen::Vector2d u = Eigen::Rotation2Dd(-yaw) * d;
+  return std::min(half.x() - std::abs(u.x()), half.y() - std::abs(u.y()));
+}
+
+bool Footprint::encloses(const Footprint& o) const {
+  constexpr double kTolerance = 1e-9;
+  if (o.disc) {
+    // A disc lies inside a rectangle or a disc when its centre is at least its radius deep.
+    return contains(o.centre) && depthInside(o.centre) >= o.radius - kTolerance;
+  }
+  for (int c = 0; c < 4; ++c) {
+    const Eigen::Vector2d corner(c & 1 ? o.half.x() : -o.half.x(),
+                                 c & 2 ? o.half.y() : -o.half.y());
+    if (!contains(o.centre + Eigen::Rotation2Dd(o.yaw) * corner, kTolerance)) return false;
+  }
+  return true;
+}
+
+namespace {
+
+// Finds which upright boxes and cylinders stand on the top faces of others (see SceneObject).
+void resolveSupports(std::vector<SceneObject>& objects) {
+  constexpr double kContactTolerance = 1e-7;  // metres between a base and the top below it
+  std::vector<Footprint> feet(objects.size());
+  std::vector<char> upright(objects.size());
+  for (size_t i = 0; i < objects.size(); ++i) {
+    objects[i].resting_on = -1;
+    objects[i].supports.clear();
+    upright[i] = uprightFootprint(objects[i], &feet[i]);
+  }
+  for (size_t b = 0; b < objects.size(); ++b) {
+    if (!upright[b] || objects[b].on_table) continue;
+    for (size_t a = 0; a < objects.size(); ++a) {
+      if (a == b || !upright[a] || std::abs(feet[b].base_z - feet[a].top_z) > kContactTolerance)
+        continue;
+      if (!feet[a].encloses(feet[b])) continue;
+      objects[b].resting_on = int(a);
+      objects[a].supports.push_back(int(b));
+      break;
+    }
+  }
+}
+
+}  // namespace
+
 void Scene::addObject(std::string name, ShapePtr shape, const Eigen::Isometry3d& T,
                       const Material& material) {
   SceneObject o;
@@ -228,6 +311,7 @@ void Scene::addObject(std::string name, ShapePtr shape, const Eigen::Isometry3d&
                o.bounds_base.min().x() >= tb.min().x() && o.bounds_base.max().x() <= tb.max().x() &&
                o.bounds_base.min().y() >= tb.min().y() && o.bounds_base.max().y() <= tb.max().y();
   objects.push_back(std::move(o));
+  resolveSupports(objects);
 }
 
 Scene parseScene(const std::string& text, const std::filesystem::path& base_dir,

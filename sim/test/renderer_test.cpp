@@ -191,6 +191,40 @@ TEST(BundledScene1, TheSoupCanIsPartlyHiddenFromTheRobotSide) {
   EXPECT_LT(share, 0.9);
 }
 
+TEST(Renderer, ASpecularMaterialShowsAHighlightThatMovesWithTheViewpoint) {
+  auto scene = [](double specular) {
+    return test::sceneWith(R"([{"shape": {"type": "sphere", "radius": 0.05},
+        "position": [0.5, 0, 0], "material": {"texture": "plain", "color": [0.4, 0.4, 0.4],
+        "specular": )" + std::to_string(specular) +
+                           "}}]");
+  };
+  RenderOptions o;
+  o.samples_per_pixel = 1;
+  const CameraIntrinsics k = CameraIntrinsics::fromFov(120, 90, 40);
+  auto brightest = [&](const Scene& s, const Eigen::Isometry3d& T, cv::Point* where) {
+    const RenderedView v = Renderer(s, o).render(k, T);
+    cv::Mat grey;
+    cv::extractChannel(v.rgb, grey, 1);
+    double max = 0;
+    cv::minMaxLoc(grey, nullptr, &max, nullptr, where, v.object_id == 0);  // the sphere only
+    return max;
+  };
+  const Eigen::Isometry3d front = lookAt({0.2, -0.1, 0.3}, {0.5, 0, 0.05});
+  const Eigen::Isometry3d side = lookAt({0.6, 0.3, 0.3}, {0.5, 0, 0.05});
+  cv::Point a, b, c;
+  const double matte = brightest(scene(0.0), front, &a);
+  const double shiny = brightest(scene(0.8), front, &b);
+  EXPECT_GT(shiny, matte + 0.3);
+  // From elsewhere the highlight sits on another part of the sphere: it is not in the albedo.
+  brightest(scene(0.8), side, &c);
+  const Eigen::Vector3d towards_b = front.linear() * k.ray({b.x + 0.5, b.y + 0.5});
+  const Eigen::Vector3d towards_c = side.linear() * k.ray({c.x + 0.5, c.y + 0.5});
+  const RayHit hb = Renderer(scene(0.8), o).cast(front.translation(), towards_b);
+  const RayHit hc = Renderer(scene(0.8), o).cast(side.translation(), towards_c);
+  ASSERT_TRUE(hb.hit && hc.hit);
+  EXPECT_GT((hb.point - hc.point).norm(), 0.005);
+}
+
 TEST(ScanRender, RejectsBadOptions) {
   const Scene scene = test::sceneWith("[]");
   ScanRenderOptions o;

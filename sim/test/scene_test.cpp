@@ -129,6 +129,11 @@ INSTANTIATE_TEST_SUITE_P(
                     R"([{"shape": {"type": "sphere", "radius": 0.01}, "position": [0.5, 0, 0],
                     "material": {"color": [0.5, 1.5, 0]}}])"),
                 "objects[0].material.color[1]: must be in [0, 1]"},
+        BadCase{"specular_out_of_range",
+                test::sceneJson(
+                    R"([{"shape": {"type": "sphere", "radius": 0.01}, "position": [0.5, 0, 0],
+                    "material": {"specular": 1.5}}])"),
+                "objects[0].material.specular: must be in [0, 1] (got 1.5)"},
         BadCase{"capsule_too_short",
                 test::sceneJson(R"([{"shape": {"type": "capsule", "radius": 0.05, "height": 0.08},
                     "position": [0.5, 0, 0]}])"),

@@ -15,9 +15,11 @@ namespace ngpmpc::sim {
 
 /// Outside every solid the value is exact: the distance to the union is the least distance to
 /// any member. Inside, objects standing on the table form one solid with it (their base face
-/// is not surface), so depths inside them are exact too. Where two objects overlap, or inside
-/// the table itself, the depth is that of the deepest member solid, a lower bound on the true
-/// depth (the Table I grid never samples below the table top).
+/// is not surface), and so do upright boxes and cylinders stacked on the top face of another
+/// (SceneObject::resting_on: neither the stacked base nor the covered part of the top face is
+/// surface), so depths inside them are exact too. Where two objects overlap, or inside the
+/// table itself, the depth is that of the deepest member solid, a lower bound on the true depth
+/// (the Table I grid never samples below the table top, and generated scenes never overlap).
 class GroundTruth {
  public:
   explicit GroundTruth(const Scene& scene) : scene_(scene) {}

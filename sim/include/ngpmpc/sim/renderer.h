@@ -1,8 +1,9 @@
 #pragma once
 // Ray-traced images of a scene with Embree: Lambertian shading under a key light with hard
-// shadows plus ambient light, procedural solid textures, the room when the scene asks for it,
-// and a pinhole camera with optional OpenCV distortion. Thread-safe: one Renderer may render
-// many views concurrently; each view is itself parallel over rows.
+// shadows plus ambient light, a Blinn-Phong highlight on materials with `specular` > 0, procedural
+// solid textures, the room when the scene asks for it, and a pinhole camera with optional OpenCV
+// distortion. Thread-safe: one Renderer may render many views concurrently; each view is itself
+// parallel over rows.
 
 #include <embree3/rtcore.h>
 
@@ -22,6 +23,7 @@ struct RenderOptions {
   Eigen::Vector3d light_direction{-0.35, 0.25, 1.0};  ///< towards the key light (base frame)
   double light_intensity = 0.85;
   double ambient = 0.3;
+  double shininess = 60.0;  ///< Blinn-Phong exponent of the highlight on specular materials
 };
 
 struct RenderedView {
@@ -62,7 +64,8 @@ class Renderer {
   };
   void addSurface(const TriangleMesh& mesh_local, const Eigen::Isometry3d& T_base_local, int object,
                   const Material& material, double texture_scale = 1.0);
-  Eigen::Vector3d shade(const RayHit& hit, unsigned geom) const;
+  /// Radiance towards the viewer along unit `view_dir` (from the camera to the hit).
+  Eigen::Vector3d shade(const RayHit& hit, unsigned geom, const Eigen::Vector3d& view_dir) const;
   RayHit castWithGeom(const Eigen::Vector3d& origin, const Eigen::Vector3d& direction,
                       unsigned* geom) const;
 

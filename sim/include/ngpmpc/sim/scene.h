@@ -38,9 +38,40 @@ struct SceneObject {
   /// True when the object stands upright with its base on the table top, inside the table's
   /// extent: its base face is then glued to the table (see Shape::signedDistance).
   bool on_table = false;
+  /// Index of the object this one stands on (-1 if none): an upright box or cylinder whose
+  /// base lies on the flat top face of another upright box or cylinder, within that face. Its
+  /// base is then glued to that top face, which stops being surface under its footprint.
+  int resting_on = -1;
+  /// Indices of the objects resting on this one's top face.
+  std::vector<int> supports;
   /// World-frame bounds of the solid.
   Eigen::AlignedBox3d bounds_base;
+
+  /// True when the base face is glued to the table or to a supporting object.
+  bool gluedBase() const { return on_table || resting_on >= 0; }
 };
+
+/// The footprint of an upright box or cylinder: a rectangle (`half` extents, rotated by `yaw`
+/// about z) or a disc (`radius`) around `centre` in the base frame's x-y plane, and the heights
+/// of its base and top faces.
+struct Footprint {
+  bool disc = false;
+  Eigen::Vector2d centre = Eigen::Vector2d::Zero();
+  double yaw = 0.0;
+  Eigen::Vector2d half = Eigen::Vector2d::Zero();
+  double radius = 0.0;
+  double base_z = 0.0, top_z = 0.0;
+
+  /// Whether a point of the x-y plane lies in the footprint (with `margin` of slack).
+  bool contains(const Eigen::Vector2d& p, double margin = 0.0) const;
+  /// Distance from a point inside the footprint to its boundary.
+  double depthInside(const Eigen::Vector2d& p) const;
+  /// Whether every point of `other` lies inside this footprint.
+  bool encloses(const Footprint& other) const;
+};
+
+/// The footprint of `object` if it is an upright box or cylinder; false otherwise.
+bool uprightFootprint(const SceneObject& object, Footprint* footprint);
 
 struct Scene {
   std::string name;
@@ -52,7 +83,8 @@ struct Scene {
   bool walls = false;
   uint32_t environment_seed = 0;
 
-  /// Adds an object, computing its derived fields (on_table, bounds_base).
+  /// Adds an object, computing its derived fields (on_table, resting_on, supports,
+  /// bounds_base) for it and for the objects it rests on or carries.
   void addObject(std::string name, ShapePtr shape, const Eigen::Isometry3d& T_base_object,
                  const Material& material);
 };

@@ -18,6 +18,7 @@ class BoxShape final : public Shape {
                         double bound = std::numeric_limits<double>::infinity()) const override;
   Eigen::AlignedBox3d bounds() const override;
   TriangleMesh tessellate(int segments) const override;
+  Eigen::Vector3d size() const { return 2 * half_; }
 
  private:
   Eigen::Vector3d half_;
@@ -43,6 +44,9 @@ class RevolvedShape final : public Shape {
   Eigen::AlignedBox3d bounds() const override;
   TriangleMesh tessellate(int segments) const override;
   bool inside(double rho, double z) const;
+  Kind kind() const { return kind_; }
+  double radius() const { return radius_; }  ///< the largest radius of the profile
+  double height() const { return height_; }
   double profileDistance(double rho, double z, bool skip_base) const {
     return profile_.distance({rho, z}, skip_base);
   }

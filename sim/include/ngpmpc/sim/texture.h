@@ -19,6 +19,9 @@ struct Material {
   Eigen::Vector3d color{0.6, 0.6, 0.6};   ///< linear RGB in [0, 1]
   Eigen::Vector3d color2{0.2, 0.2, 0.2};  ///< second colour; defaults to a darker `color`
   uint32_t seed = 0;
+  /// Strength in [0, 1] of a white specular highlight (0: matte). An optional field of this
+  /// project's scene files (`material.specular`), used by the generator for shiny objects.
+  double specular = 0.0;
 };
 
 /// Linear RGB albedo of `material` at `p` (metres, object frame). Deterministic in the seed.
