@@ -34,6 +34,7 @@ int main(int argc, char** argv) {
   add(&ngpmpc::cli::addFitSpheresCommand);
   add(&ngpmpc::cli::addEvalControlCommand);
   add(&ngpmpc::cli::addMakeSceneCommand);
+  add(&ngpmpc::cli::addEvalSuiteCommand);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

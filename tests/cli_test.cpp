@@ -7,6 +7,7 @@
 #include <cstdio>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <sstream>
 
 #include "ngpmpc/common/esdf_vdb.h"
 
@@ -119,8 +120,72 @@ TEST(Cli, BadInputFailsWithOneLineReason) {
   EXPECT_NE(r.output.find("--distortion: \"abc\" is not a number"), std::string::npos) << r.output;
 }
 
+std::string readText(const std::filesystem::path& p) {
+  std::ifstream in(p);
+  std::stringstream ss;
+  ss << in.rdbuf();
+  return ss.str();
+}
+
+TEST(Cli, MakeSceneIsDeterministicPerSeed) {
+  std::filesystem::remove_all(kOut / "gen");
+  const auto a = kOut / "gen" / "a" / "scene.json", b = kOut / "gen" / "b" / "scene.json";
+  Result r = run("make-scene --seed 12 --out " + a.string());
+  ASSERT_EQ(r.status, 0) << r.output;
+  EXPECT_NE(r.output.find("covers"), std::string::npos) << r.output;
+  ASSERT_EQ(run("make-scene --seed 12 --out " + b.string()).status, 0);
+  EXPECT_EQ(readText(a), readText(b));
+  EXPECT_EQ(readJson(a)["generator"]["seed"], 12);
+  r = run("make-scene --seed 12 --out " + a.string() + " --ycb-dir /nonexistent");
+  EXPECT_EQ(r.status, 1);
+  EXPECT_NE(r.output.find("YCB mesh not found"), std::string::npos) << r.output;
+}
+
+// A tiny suite (few views, few steps): every table field present, a rerun keeps what is done,
+// a step whose marker is gone (killed midway) runs again, and other reconstruct options redo
+// the reconstruction and what follows it.
+TEST(Cli, EvalSuiteRunsResumesAndRedoesChangedSteps) {
+  const auto dir = kOut / "suite";
+  std::filesystem::remove_all(dir);
+  const std::string base = "eval-suite --seeds 3 --views 10 --pairs 1 --out " + dir.string() +
+                           " --reconstruct-arg=--iterations ";
+  Result r = run(base + "--reconstruct-arg=40");
+  ASSERT_EQ(r.status, 0) << r.output;
+  const nlohmann::json suite = readJson(dir / "suite.json");
+  ASSERT_EQ(suite["scenes"].size(), 1u);
+  for (const char* k : {"collision_pct", "misclassification_pct", "mean_l1_cm", "max_l1_cm",
+                        "success_rate_pct", "max_penetration_cm", "reconstruct_s"}) {
+    EXPECT_TRUE(suite["scenes"][0].contains(k)) << k;
+    EXPECT_TRUE(suite["mean"].contains(k)) << k;
+    EXPECT_TRUE(suite["worst"].contains(k)) << k;
+  }
+  EXPECT_NE(readText(dir / "suite.md").find("| generated-3 |"), std::string::npos);
+  EXPECT_TRUE(std::filesystem::exists(dir / "worst_sdf_slice.png"));
+
+  r = run(base + "--reconstruct-arg=40");
+  ASSERT_EQ(r.status, 0) << r.output;
+  EXPECT_NE(r.output.find("reconstruct  done before, kept"), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("running"), std::string::npos) << r.output;
+
+  std::filesystem::remove(dir / "seed-3" / ".eval-control.done");
+  r = run(base + "--reconstruct-arg=40");
+  ASSERT_EQ(r.status, 0) << r.output;
+  EXPECT_NE(r.output.find("eval-esdf    done before, kept"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("eval-control running"), std::string::npos) << r.output;
+
+  r = run(base + "--reconstruct-arg=41");
+  ASSERT_EQ(r.status, 0) << r.output;
+  EXPECT_NE(r.output.find("render       done before, kept"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("reconstruct  running"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("eval-esdf    running"), std::string::npos) << r.output;
+
+  r = run("eval-suite --seeds 3-1 --out " + dir.string());
+  EXPECT_EQ(r.status, 1);
+  EXPECT_NE(r.output.find("\"3-1\" ends before it starts"), std::string::npos) << r.output;
+}
+
 TEST(Cli, EveryCommandHasHelp) {
-  for (const char* cmd : {"", "render", "gt-esdf", "eval-esdf"}) {
+  for (const char* cmd : {"", "render", "gt-esdf", "eval-esdf", "make-scene", "eval-suite"}) {
     const Result r = run(std::string(cmd) + " --help");
     EXPECT_EQ(r.status, 0) << cmd;
     EXPECT_NE(r.output.find("Usage"), std::string::npos) << cmd << r.output;
