@@ -180,8 +180,8 @@ Runner addEvalSuiteCommand(CLI::App& app) {
   auto a = std::make_shared<Args>();
   cmd->add_option("--seeds", a->seeds, "seeds, as 1001-1006 or 1,4,7-9 (1-30: tuning set)")
       ->capture_default_str();
-  cmd->add_option("--profile", a->profile, "render profile: clean | realistic")
-      ->check(CLI::IsMember({"clean", "realistic"}))
+  cmd->add_option("--profile", a->profile, "render profile: clean | realistic | hard")
+      ->check(CLI::IsMember({"clean", "realistic", "hard"}))
       ->capture_default_str();
   cmd->add_option("--out", a->out, "suite folder (one sub-folder per seed)")->required();
   cmd->add_option("--views", a->views, "views per scan")

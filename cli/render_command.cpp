@@ -22,8 +22,8 @@ Runner addRenderCommand(CLI::App& app) {
       ->required()
       ->check(CLI::ExistingFile);
   cmd->add_option("--out", a->out, "output folder")->required();
-  cmd->add_option("--profile", a->profile, "clean | realistic")
-      ->check(CLI::IsMember({"clean", "realistic"}));
+  cmd->add_option("--profile", a->profile, "clean | realistic | hard (docs/RENDER_PROFILES.md)")
+      ->check(CLI::IsMember({"clean", "realistic", "hard"}));
   cmd->add_option("--trajectory", a->trajectory, "wrist | orbit")
       ->check(CLI::IsMember({"wrist", "orbit"}));
   cmd->add_option("--views", a->views, "number of views")->check(CLI::Range(1, 10000));
@@ -40,7 +40,9 @@ Runner addRenderCommand(CLI::App& app) {
   return [a] {
     const sim::Scene scene = sim::loadScene(a->scene);
     sim::ScanRenderOptions o;
-    o.profile = a->profile == "realistic" ? sim::ScanProfile::kRealistic : sim::ScanProfile::kClean;
+    o.profile = a->profile == "hard"        ? sim::ScanProfile::kHard
+                : a->profile == "realistic" ? sim::ScanProfile::kRealistic
+                                            : sim::ScanProfile::kClean;
     o.trajectory = a->trajectory;
     o.views = a->views;
     o.camera = CameraIntrinsics::fromFov(a->width, a->height, a->hfov_deg);
@@ -77,9 +79,12 @@ Runner addRenderCommand(CLI::App& app) {
         "rendered %d views of %s (%s profile) to %s in %.1f s: %.2f views/s, %.1f Mrays/s\n",
         s.frames, scene.name.c_str(), a->profile.c_str(), a->out.c_str(), s.seconds,
         s.frames / s.seconds, s.rays_per_second / 1e6);
-    if (o.profile == sim::ScanProfile::kRealistic)
+    if (o.profile != sim::ScanProfile::kClean)
       std::printf("pose error written into transforms.json: mean %.2f mm, %.3f deg\n",
                   1000 * s.mean_translation_error_m, s.mean_rotation_error_deg);
+    if (s.ik_failures > 0)
+      std::printf("%d view(s) beyond the arm's IK: written without encoder offsets\n",
+                  s.ik_failures);
   };
 }
 

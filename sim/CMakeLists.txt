@@ -27,7 +27,7 @@ if(NGPMPC_BUILD_TESTS)
   ngpmpc_add_test(NAME sim_test LABELS unit
     SOURCES test/shapes_test.cpp test/scene_test.cpp test/mesh_shape_test.cpp
             test/ground_truth_test.cpp test/renderer_test.cpp test/texture_test.cpp
-            test/scene_generator_test.cpp
+            test/scene_generator_test.cpp test/hard_profile_test.cpp
     LIBS ngpmpc_sim TBB::tbb opencv_imgcodecs)
   # The Table I metrics on the full 6.75 M-point grid of a bundled scene.
   ngpmpc_add_test(NAME sim_metrics_test LABELS slow SOURCES test/metrics_test.cpp

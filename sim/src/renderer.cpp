@@ -27,7 +27,33 @@ TriangleMesh quad(const Eigen::Vector3f& a, const Eigen::Vector3f& b, const Eige
   return m;
 }
 
+// A hash of a point and a counter, as a number in [0, 1): the shadow and occlusion rays of a
+// shading point are fixed by where it is, so renders do not depend on the thread count.
+double hashUnit(const Vector3d& p, uint32_t k) {
+  uint64_t h = 0x9E3779B97F4A7C15ull ^ k;
+  for (int a = 0; a < 3; ++a) {
+    h ^= uint64_t(int64_t(std::llround(p[a] * 1e7))) + 0x9E3779B97F4A7C15ull + (h << 6) + (h >> 2);
+    h *= 0xBF58476D1CE4E5B9ull;
+    h ^= h >> 31;
+  }
+  return double(h >> 11) / double(uint64_t(1) << 53);
+}
+
+// Two unit vectors perpendicular to n and to each other.
+void basis(const Vector3d& n, Vector3d* a, Vector3d* b) {
+  *a = (std::abs(n.x()) < 0.9 ? Vector3d::UnitX() : Vector3d::UnitY()).cross(n).normalized();
+  *b = n.cross(*a);
+}
+
 }  // namespace
+
+bool Renderer::occluded(const Vector3d& origin, const Vector3d& direction, float tfar) const {
+  RTCIntersectContext context;
+  rtcInitIntersectContext(&context);
+  RTCRay ray = embreeRay(origin.cast<float>(), direction.cast<float>(), 1e-5f, tfar).ray;
+  rtcOccluded1(scene_, &context, &ray);
+  return ray.tfar < 0;
+}
 
 Renderer::Renderer(const Scene& scene, const RenderOptions& options)
     : options_(options), light_dir_(options.light_direction.normalized()) {
@@ -127,34 +153,64 @@ RayHit Renderer::cast(const Vector3d& origin, const Vector3d& direction) const {
   return castWithGeom(origin, direction, &geom);
 }
 
-Vector3d Renderer::shade(const RayHit& hit, unsigned geom, const Vector3d& view_dir) const {
+Vector3d Renderer::shade(const RayHit& hit, unsigned geom, const Vector3d& view_dir,
+                         uint32_t sample_seed) const {
   if (!hit.hit) return background_;
   const Surface& s = surfaces_[geom];
   const Vector3d rho = albedo(s.material, s.texture_scale * (s.T_local_base * hit.point));
   double direct = std::max(0.0, hit.normal.dot(light_dir_));
+  const Vector3d o = hit.point + 2e-5 * hit.normal;
+  const uint32_t seed = sample_seed * 977u;
   if (direct > 0 && options_.shadows) {
-    RTCIntersectContext context;
-    rtcInitIntersectContext(&context);
-    const Vector3d o = hit.point + 2e-5 * hit.normal;
-    RTCRay ray = embreeRay(o.cast<float>(), light_dir_.cast<float>(), 1e-5f,
-                           std::numeric_limits<float>::infinity())
-                     .ray;
-    rtcOccluded1(scene_, &context, &ray);
-    if (ray.tfar < 0) direct = 0;  // occluded
+    if (options_.light_radius_deg <= 0 || options_.shadow_samples <= 1) {
+      if (occluded(o, light_dir_, std::numeric_limits<float>::infinity())) direct = 0;
+    } else {
+      // An area light: the share of rays to points of its disc that reach it.
+      Vector3d a, b;
+      basis(light_dir_, &a, &b);
+      const double radius = std::tan(options_.light_radius_deg * M_PI / 180);
+      int lit = 0;
+      for (int k = 0; k < options_.shadow_samples; ++k) {
+        const double r = radius * std::sqrt(hashUnit(hit.point, seed + 2 * k)),
+                     phi = 2 * M_PI * hashUnit(hit.point, seed + 2 * k + 1);
+        const Vector3d d =
+            (light_dir_ + r * std::cos(phi) * a + r * std::sin(phi) * b).normalized();
+        lit += !occluded(o, d, std::numeric_limits<float>::infinity());
+      }
+      direct *= double(lit) / options_.shadow_samples;
+    }
   }
   // Ambient from a bright sky above and a dimmer room below.
-  const double ambient = options_.ambient * (0.7 + 0.3 * hit.normal.z());
+  double ambient = options_.ambient * (0.7 + 0.3 * hit.normal.z());
+  if (options_.ao_samples > 0 && s.object != -2) {
+    // Cosine-weighted rays over the hemisphere: the share that escapes within ao_distance.
+    Vector3d a, b;
+    basis(hit.normal, &a, &b);
+    int open = 0;
+    for (int k = 0; k < options_.ao_samples; ++k) {
+      const double u = hashUnit(hit.point, seed + 100 + 2 * k),
+                   phi = 2 * M_PI * hashUnit(hit.point, seed + 101 + 2 * k);
+      const double r = std::sqrt(u);
+      const Vector3d d = r * std::cos(phi) * a + r * std::sin(phi) * b +
+                         std::sqrt(std::max(0.0, 1 - u)) * hit.normal;
+      open += !occluded(o, d, float(options_.ao_distance_m));
+    }
+    ambient *= double(open) / options_.ao_samples;
+  }
   Vector3d colour = rho * (ambient + options_.light_intensity * direct);
-  if (s.material.specular > 0 && direct > 0) {
+  const double specular =
+      s.object >= 0 ? std::max(s.material.specular, options_.specular_floor) : s.material.specular;
+  if (specular > 0 && direct > 0) {
     // A white highlight about the half vector: moves with the viewpoint, unlike the albedo.
     const Vector3d half = (light_dir_ - view_dir).normalized();
     const double lobe = std::pow(std::max(0.0, hit.normal.dot(half)), options_.shininess);
-    colour += Vector3d::Constant(s.material.specular * options_.light_intensity * lobe);
+    colour += Vector3d::Constant(specular * options_.light_intensity * lobe);
   }
   return colour;
 }
 
-RenderedView Renderer::render(const CameraIntrinsics& camera, const Eigen::Isometry3d& T) const {
+RenderedView Renderer::render(const CameraIntrinsics& camera, const Eigen::Isometry3d& T,
+                              uint32_t sample_seed) const {
   RenderedView view;
   view.rgb.create(camera.height, camera.width, CV_32FC3);
   view.depth_m.create(camera.height, camera.width, CV_32F);
@@ -176,14 +232,14 @@ RenderedView Renderer::render(const CameraIntrinsics& camera, const Eigen::Isome
             id[u] = centre.object;
             Vector3d colour = Vector3d::Zero();
             if (n == 1) {
-              colour = shade(centre, geom, d_centre.normalized());
+              colour = shade(centre, geom, d_centre.normalized(), sample_seed);
             } else {
               for (int a = 0; a < n; ++a)
                 for (int b = 0; b < n; ++b) {
                   const Eigen::Vector2d px(u + (a + 0.5) / n, v + (b + 0.5) / n);
                   const Vector3d d = T.linear() * camera.ray(px);
                   const RayHit h = castWithGeom(origin, d, &geom);
-                  colour += shade(h, geom, d.normalized());
+                  colour += shade(h, geom, d.normalized(), sample_seed);
                 }
               colour /= double(n * n);
             }

@@ -11,6 +11,8 @@
 
 #include "ngpmpc/common/progress.h"
 #include "ngpmpc/common/transforms_json.h"
+#include "ngpmpc/model/ik.h"
+#include "ngpmpc/robot/scan_planner.h"
 #include "ngpmpc/sim/trajectory.h"
 
 namespace ngpmpc::sim {
@@ -32,6 +34,28 @@ std::string frameName(int n, const char* ext) {
   char buf[32];
   std::snprintf(buf, sizeof(buf), "%04d.%s", n, ext);
   return buf;
+}
+
+// Scales a relative pose's rotation and translation by `f` (a first-order screw).
+Eigen::Isometry3d scaledMotion(const Eigen::Isometry3d& delta, double f) {
+  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+  const Eigen::AngleAxisd aa(delta.linear());
+  T.linear() = Eigen::AngleAxisd(f * aa.angle(), aa.axis()).toRotationMatrix();
+  T.translation() = f * delta.translation();
+  return T;
+}
+
+// Brightness falloff towards the image corners: 1 - v * r^2 (r = 1 at a corner), a common
+// model of a small lens's vignetting (cos^4 law to second order).
+void vignette(cv::Mat* rgb, double v) {
+  const double cx = 0.5 * rgb->cols, cy = 0.5 * rgb->rows, r2max = cx * cx + cy * cy;
+  for (int y = 0; y < rgb->rows; ++y) {
+    auto* p = rgb->ptr<cv::Vec3f>(y);
+    for (int x = 0; x < rgb->cols; ++x) {
+      const double dx = x + 0.5 - cx, dy = y + 0.5 - cy;
+      p[x] *= float(1 - v * (dx * dx + dy * dy) / r2max);
+    }
+  }
 }
 
 }  // namespace
@@ -97,25 +121,52 @@ ScanRenderSummary renderScan(const Scene& scene, const ScanRenderOptions& o,
     poses = orbitTrajectory(scene, o.views, 0.6, 45.0);
   }
 
-  const bool realistic = o.profile == ScanProfile::kRealistic;
+  const bool hard = o.profile == ScanProfile::kHard;
+  const bool realistic = o.profile == ScanProfile::kRealistic || hard;
+  const HardProfileOptions& h = o.hard;
   std::mt19937_64 pose_rng(o.seed ^ 0x5EEDF00Dull);
   std::normal_distribution<double> n01;
   // Hand-eye calibration error: one rigid offset in the camera frame for the whole scan.
   Eigen::Isometry3d hand_eye_error = Eigen::Isometry3d::Identity();
   if (realistic) {
     hand_eye_error.linear() =
-        smallRotation(randomUnit(pose_rng) * o.hand_eye_rotation_deg * M_PI / 180);
-    hand_eye_error.translation() = randomUnit(pose_rng) * o.hand_eye_translation_m;
+        smallRotation(randomUnit(pose_rng) *
+                      (hard ? h.hand_eye_rotation_deg : o.hand_eye_rotation_deg) * M_PI / 180);
+    hand_eye_error.translation() =
+        randomUnit(pose_rng) * (hard ? h.hand_eye_translation_m : o.hand_eye_translation_m);
   }
 
-  const Renderer renderer(scene, o.render);
+  CameraIntrinsics camera = o.camera;
+  RenderOptions render = o.render;
+  const model::RobotModel arm = hard ? model::RobotModel::panda() : model::RobotModel();
+  Eigen::VectorXd encoder_offsets;
+  const Eigen::Isometry3d T_tcp_camera = robot::ScanPlanOptions::defaultHandEye();
+  if (hard) {
+    if (!camera.hasDistortion()) {
+      camera.k1 = h.k1;
+      camera.k2 = h.k2;
+    }
+    render.light_radius_deg = h.light_radius_deg;
+    render.shadow_samples = h.shadow_samples;
+    render.ao_samples = h.ao_samples;
+    render.ao_distance_m = h.ao_distance_m;
+    render.specular_floor = h.specular_floor;
+    render.samples_per_pixel = 1;  // the sub-frames sample each pixel, jittered
+    encoder_offsets = Eigen::VectorXd(arm.dof());
+    for (int j = 0; j < arm.dof(); ++j)
+      encoder_offsets[j] = n01(pose_rng) * h.encoder_offset_deg * M_PI / 180;
+  }
+
+  const Renderer renderer(scene, render);
   ScanDataset written, truth;
-  written.intrinsics = truth.intrinsics = o.camera;
+  written.intrinsics = truth.intrinsics = camera;
   nlohmann::json extra = {
       {"scene", scene.name},
       {"units", "metres"},
       {"frame", "robot base"},
-      {"profile", realistic ? "realistic" : "clean"},
+      {"profile", hard        ? "hard"
+                  : realistic ? "realistic"
+                              : "clean"},
       {"trajectory", o.trajectory},
       {"seed", o.seed},
       {"workspace",
@@ -123,16 +174,62 @@ ScanRenderSummary renderScan(const Scene& scene, const ScanRenderOptions& o,
         {"max", {scene.workspace_max.x(), scene.workspace_max.y(), scene.workspace_max.z()}}}}};
   written.extra = extra;
   written.extra["poses"] =
-      realistic ? "forward kinematics + hand-eye (with their errors)" : "exact";
+      hard        ? "forward kinematics with encoder offsets + hand-eye (with their errors)"
+      : realistic ? "forward kinematics + hand-eye (with their errors)"
+                  : "exact";
   truth.extra = extra;
   truth.extra["poses"] = "exact";
 
   ScanRenderSummary summary;
   const auto start = std::chrono::steady_clock::now();
-  const int spp = std::max(1, o.render.samples_per_pixel);
+  const int spp = hard ? h.blur_subframes : std::max(1, render.samples_per_pixel);
+  std::mt19937_64 drift_rng(o.seed ^ 0xD41F7ull);
+  double log_gain = 0;
+  Eigen::Vector3d log_wb = Eigen::Vector3d::Zero();
+  Eigen::VectorXd q_prev =
+      hard ? arm.clampToLimits(Eigen::VectorXd::Zero(arm.dof())) : Eigen::VectorXd();
   for (size_t n = 0; n < poses.size(); ++n) {
     const Eigen::Isometry3d& T_true = poses[n];
-    const RenderedView view = renderer.render(o.camera, T_true);
+    RenderedView view;
+    if (!hard) {
+      view = renderer.render(camera, T_true);
+    } else {
+      // Motion blur: the camera moves towards the next view during the exposure; the written
+      // pose is the exposure's middle. Each sub-frame is shifted by a quarter pixel (2 x 2).
+      const Eigen::Isometry3d delta =
+          T_true.inverse() * poses[n + 1 < poses.size() ? n + 1 : n - (n > 0)];
+      const double travel = delta.translation().norm(),
+                   turn = Eigen::AngleAxisd(delta.linear()).angle();
+      double f = 0;
+      if (travel > 1e-9) f = h.blur_translation_m / travel;
+      if (turn > 1e-9) f = std::min(f, h.blur_rotation_deg * M_PI / 180 / turn);
+      cv::Mat sum;
+      const int k_total = std::max(1, h.blur_subframes);
+      for (int k = 0; k < k_total; ++k) {
+        const double tau = (k + 0.5) / k_total - 0.5;
+        CameraIntrinsics jittered = camera;
+        jittered.cx += 0.25 * ((k & 1) ? 1 : -1);
+        jittered.cy += 0.25 * ((k & 2) ? 1 : -1);
+        RenderedView sub = renderer.render(jittered, T_true * scaledMotion(delta, tau * f),
+                                           uint32_t(o.seed * 131u + n * 16u + uint32_t(k)));
+        if (k == 0) {
+          view = sub;
+          sum = sub.rgb.clone();
+        } else {
+          sum += sub.rgb;
+        }
+      }
+      view.rgb = sum / double(k_total);
+      if (o.write_depth) view.depth_m = renderer.render(camera, T_true).depth_m;  // at the pose
+      vignette(&view.rgb, h.vignetting);
+      // Auto-exposure and white balance wander from frame to frame (AR(1), 0.9).
+      log_gain = 0.9 * log_gain + h.exposure_drift * n01(drift_rng);
+      for (int c = 0; c < 3; ++c)
+        log_wb[c] = 0.9 * log_wb[c] + h.white_balance_drift * n01(drift_rng);
+      const cv::Scalar gains(std::exp(log_gain + log_wb[0]), std::exp(log_gain + log_wb[1]),
+                             std::exp(log_gain + log_wb[2]));
+      cv::multiply(view.rgb, gains, view.rgb);
+    }
     ScanFrame frame;
     frame.file_path = "images/" + frameName(int(n), realistic ? "jpg" : "png");
     if (realistic) {
@@ -153,6 +250,23 @@ ScanRenderSummary renderScan(const Scene& scene, const ScanRenderOptions& o,
     ScanFrame true_frame = frame;
     true_frame.T_base_camera = T_true;
     frame.T_base_camera = T_true;
+    if (hard) {
+      // The arm's joints where the camera truly was, read with constant encoder offsets, then
+      // forward kinematics and the configured (not the true) mounting, as a robot reports it.
+      const Eigen::Isometry3d T_true_mount = T_tcp_camera * hand_eye_error;
+      const Eigen::Isometry3d T_base_tcp = T_true * T_true_mount.inverse();
+      model::IkOptions ik;
+      ik.seed = o.seed + n;
+      ik.restarts = 48;
+      const std::optional<Eigen::VectorXd> q = model::solveIk(arm, T_base_tcp, q_prev, ik);
+      if (q) {
+        q_prev = *q;
+        frame.T_base_camera = arm.tipPose(*q + encoder_offsets) * T_tcp_camera;
+      } else {
+        ++summary.ik_failures;
+        frame.T_base_camera = T_base_tcp * T_tcp_camera;
+      }
+    }
     if (realistic) {
       // Forward-kinematics error: a small base-frame perturbation of each frame's pose.
       Eigen::Isometry3d fk_error = Eigen::Isometry3d::Identity();
@@ -161,7 +275,7 @@ ScanRenderSummary renderScan(const Scene& scene, const ScanRenderOptions& o,
                         o.fk_rotation_deg * M_PI / 180);
       fk_error.translation() =
           Eigen::Vector3d(n01(pose_rng), n01(pose_rng), n01(pose_rng)) * o.fk_translation_m;
-      Eigen::Isometry3d T_noisy = T_true * hand_eye_error;
+      Eigen::Isometry3d T_noisy = hard ? frame.T_base_camera : T_true * hand_eye_error;
       T_noisy.linear() = fk_error.linear() * T_noisy.linear();
       T_noisy.translation() += fk_error.translation();
       frame.T_base_camera = T_noisy;
@@ -178,8 +292,7 @@ ScanRenderSummary renderScan(const Scene& scene, const ScanRenderOptions& o,
   if (o.write_true_poses) writeTransformsJson(out_dir / "transforms_true.json", truth);
   summary.frames = int(poses.size());
   summary.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-  const double rays =
-      double(poses.size()) * o.camera.width * o.camera.height * (spp > 1 ? spp + 1 : 1);
+  const double rays = double(poses.size()) * camera.width * camera.height * (spp > 1 ? spp + 1 : 1);
   summary.rays_per_second = rays / std::max(1e-9, summary.seconds);
   return summary;
 }

@@ -24,6 +24,12 @@ struct RenderOptions {
   double light_intensity = 0.85;
   double ambient = 0.3;
   double shininess = 60.0;  ///< Blinn-Phong exponent of the highlight on specular materials
+  // The hard profile's lighting (docs/RENDER_PROFILES.md); the defaults leave it off.
+  double light_radius_deg = 0.0;  ///< angular radius of the key light: > 0 softens shadows
+  int shadow_samples = 1;         ///< shadow rays per shading point towards the light's disc
+  int ao_samples = 0;             ///< ambient-occlusion rays per shading point (0: none)
+  double ao_distance_m = 0.05;    ///< occluders nearer than this darken the ambient term
+  double specular_floor = 0.0;    ///< least specular strength of every object (not the room)
 };
 
 struct RenderedView {
@@ -49,7 +55,9 @@ class Renderer {
   Renderer& operator=(const Renderer&) = delete;
 
   /// Renders one view. `T_base_camera` maps camera (OpenCV axes) into the base frame.
-  RenderedView render(const CameraIntrinsics& camera, const Eigen::Isometry3d& T_base_camera) const;
+  /// `sample_seed` varies the soft-shadow and occlusion rays between renders.
+  RenderedView render(const CameraIntrinsics& camera, const Eigen::Isometry3d& T_base_camera,
+                      uint32_t sample_seed = 0) const;
   /// Casts one ray (base frame, `direction` need not be unit).
   RayHit cast(const Eigen::Vector3d& origin, const Eigen::Vector3d& direction) const;
   /// Number of triangles in the ray-tracing scene.
@@ -65,7 +73,10 @@ class Renderer {
   void addSurface(const TriangleMesh& mesh_local, const Eigen::Isometry3d& T_base_local, int object,
                   const Material& material, double texture_scale = 1.0);
   /// Radiance towards the viewer along unit `view_dir` (from the camera to the hit).
-  Eigen::Vector3d shade(const RayHit& hit, unsigned geom, const Eigen::Vector3d& view_dir) const;
+  Eigen::Vector3d shade(const RayHit& hit, unsigned geom, const Eigen::Vector3d& view_dir,
+                        uint32_t sample_seed) const;
+  /// Whether anything lies along the ray within `tfar`.
+  bool occluded(const Eigen::Vector3d& origin, const Eigen::Vector3d& direction, float tfar) const;
   RayHit castWithGeom(const Eigen::Vector3d& origin, const Eigen::Vector3d& direction,
                       unsigned* geom) const;
 
