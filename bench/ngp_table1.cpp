@@ -22,7 +22,7 @@
 #include "ngpmpc/recon/reconstruct.h"
 #include "ngpmpc/sim/ground_truth.h"
 #include "ngpmpc/sim/metrics.h"
-#include "saved_field.h"
+#include "ngpmpc/recon/saved_field.h"
 
 using namespace ngpmpc;
 
@@ -61,7 +61,7 @@ int main(int argc, char** argv) {
     if (from) {
       DenseGrid density;
       std::vector<Eigen::Isometry3d> poses;
-      bench::loadField(dir, &density, &poses);
+      recon::loadField(dir, &density, &poses);
       std::ifstream(dir / "train_seconds.txt") >> train_s;
       extract_s = bench::seconds([&] {
         r = recon::extractFromDensity(std::move(density), camera, poses, spec, ws, defaults);
@@ -77,7 +77,7 @@ int main(int argc, char** argv) {
       extract_s = bench::seconds([&] {
         DenseGrid density =
             recon::sampleDensity(*trainer, recon::densityGridSpec(spec, ws, defaults));
-        if (save) bench::saveField(dir, density, dataset, trainer->refinedPoses());
+        if (save) recon::saveField(dir, density, dataset, trainer->refinedPoses());
         r = recon::extractFromDensity(std::move(density), camera, trainer->refinedPoses(), spec, ws,
                                       defaults);
       });

@@ -30,7 +30,7 @@
 #include "ngpmpc/sim/ground_truth.h"
 #include "ngpmpc/sim/metrics.h"
 #include "ngpmpc/sim/plots.h"
-#include "saved_field.h"
+#include "ngpmpc/recon/saved_field.h"
 
 using namespace ngpmpc;
 
@@ -80,7 +80,7 @@ int main(int argc, char** argv) {
   DenseGrid density;
   std::vector<Eigen::Isometry3d> poses;
   if (const char* from = std::getenv("NGP_SWEEP_FROM")) {
-    bench::loadField(from, &density, &poses);
+    recon::loadField(from, &density, &poses);
     std::printf("%s: density grid and poses from %s\n", scene.name.c_str(), from);
   } else {
     auto trainer =
@@ -94,7 +94,7 @@ int main(int argc, char** argv) {
     poses = trainer->refinedPoses();
     density = recon::sampleDensity(*trainer, recon::densityGridSpec(spec, ws, defaults));
     if (const char* save = std::getenv("NGP_SWEEP_SAVE"))
-      bench::saveField(save, density, dataset, poses);
+      recon::saveField(save, density, dataset, poses);
   }
   // With the renderer's exact poses beside the scan: how far the given and the refined poses are
   // from the truth.

@@ -220,8 +220,10 @@ Runner addEvalSuiteCommand(CLI::App& app) {
         run.step("render", {"render", scene, "--out", (dir / "scan").string(), "--profile",
                             a->profile, "--views", std::to_string(a->views), "--seed",
                             std::to_string(seeds[i]), "--true-poses"});
-        std::vector<std::string> rec = {"reconstruct", (dir / "scan" / "transforms.json").string(),
-                                        "--out", (dir / "recon").string()};
+        // The trained field is kept (recon/field): ablations re-score it without training.
+        std::vector<std::string> rec = {"reconstruct",  (dir / "scan" / "transforms.json").string(),
+                                        "--out",        (dir / "recon").string(),
+                                        "--save-field", (dir / "recon" / "field").string()};
         rec.insert(rec.end(), a->reconstruct_args.begin(), a->reconstruct_args.end());
         run.step("reconstruct", rec);
         run.step("eval-esdf", {"eval-esdf", scene, esdf, "--json", (dir / "table1.json").string(),

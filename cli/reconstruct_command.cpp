@@ -12,7 +12,7 @@ Runner addReconstructCommand(CLI::App& app) {
       "reconstruct",
       "offline NGP: posed RGB images to OUT/mesh.ply, OUT/esdf.vdb, OUT/report.json");
   struct Args {
-    std::string transforms, out, workspace;
+    std::string transforms, out, workspace, save_field;
     recon::ReconstructOptions o;
     bool no_pose_refinement = false;
   };
@@ -42,8 +42,12 @@ Runner addReconstructCommand(CLI::App& app) {
                   "hold out every n-th frame for PSNR (0: train on all)")
       ->check(CLI::Range(0, 1000))
       ->capture_default_str();
+  cmd->add_option("--save-field", a->save_field,
+                  "also save the trained density grid and refined poses in this folder "
+                  "(density.esdf, poses.json), to score extraction variants without training");
   return [a] {
     recon::ReconstructOptions o = a->o;
+    o.save_field_dir = a->save_field;
     if (a->no_pose_refinement) o.trainer.refine_poses = false;
     if (o.esdf_padding_m > 0 && o.esdf_voxel_m <= 0)
       throw std::runtime_error("--esdf-padding needs --esdf-voxel");

@@ -161,6 +161,9 @@ TEST(Cli, EvalSuiteRunsResumesAndRedoesChangedSteps) {
   }
   EXPECT_NE(readText(dir / "suite.md").find("| generated-3 |"), std::string::npos);
   EXPECT_TRUE(std::filesystem::exists(dir / "worst_sdf_slice.png"));
+  // The trained field is kept for ablations.
+  EXPECT_TRUE(std::filesystem::exists(dir / "seed-3" / "recon" / "field" / "density.esdf"));
+  EXPECT_TRUE(std::filesystem::exists(dir / "seed-3" / "recon" / "field" / "poses.json"));
 
   r = run(base + "--reconstruct-arg=40");
   ASSERT_EQ(r.status, 0) << r.output;

@@ -8,6 +8,7 @@
 
 #include "ngpmpc/common/esdf_vdb.h"
 #include "ngpmpc/common/progress.h"
+#include "ngpmpc/recon/saved_field.h"
 
 namespace ngpmpc::recon {
 namespace {
@@ -142,8 +143,22 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
                                o.esdf_voxel_m)
           : GridSpec::cellCentres(workspace->min(), workspace->max(),
                                   Eigen::Vector3i(300, 250, 90));
-  const ExtractionResult geo = extractGeometry(*trainer, camera, trainer->refinedPoses(), esdf_spec,
-                                               *workspace, o.extraction);
+  ExtractionResult geo;
+  if (o.save_field_dir.empty()) {
+    geo = extractGeometry(*trainer, camera, trainer->refinedPoses(), esdf_spec, *workspace,
+                          o.extraction);
+  } else {
+    validate(o.extraction);  // before the density is sampled
+    t0 = Clock::now();
+    DenseGrid density =
+        sampleDensity(*trainer, densityGridSpec(esdf_spec, *workspace, o.extraction));
+    const double density_s = since(t0);
+    saveField(o.save_field_dir, density, dataset, trainer->refinedPoses());
+    geo = extractFromDensity(std::move(density), camera, trainer->refinedPoses(), esdf_spec,
+                             *workspace, o.extraction);
+    geo.seconds_density += density_s;
+    report["saved_field"] = o.save_field_dir.string();
+  }
   timings["density_s"] = geo.seconds_density;
   timings["mesh_s"] = geo.seconds_mesh;
   timings["visibility_s"] = geo.seconds_visibility;

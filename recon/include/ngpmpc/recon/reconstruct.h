@@ -20,6 +20,9 @@ struct ReconstructOptions {
   double esdf_voxel_m = 0;    ///< 0: the 300 x 250 x 90 metric grid of the workspace itself
   double esdf_padding_m = 0;  ///< with esdf_voxel_m: grid beyond the workspace
   int holdout_every = 20;     ///< every n-th frame is held out for PSNR (0: none)
+  /// When set, the density grid and refined poses are saved here (saved_field.h) before the
+  /// extraction, so that extraction variants can be scored later without training again.
+  std::filesystem::path save_field_dir;
 };
 
 /// Called after every training step; returning false stops training early (cancellation).

@@ -1,6 +1,7 @@
 #pragma once
 // A trained field saved for scoring again without training: the density grid that extraction
-// starts from and the refined camera poses, as `DIR/density.esdf` and `DIR/poses.json`.
+// starts from and the refined camera poses, as `DIR/density.esdf` and `DIR/poses.json`
+// (`ngpmpc reconstruct --save-field DIR`; the benches re-extract from it for ablations).
 
 #include <filesystem>
 #include <vector>
@@ -10,7 +11,7 @@
 #include "ngpmpc/common/dense_grid.h"
 #include "ngpmpc/common/transforms_json.h"
 
-namespace ngpmpc::bench {
+namespace ngpmpc::recon {
 
 inline void saveField(const std::filesystem::path& dir, const DenseGrid& density,
                       const ScanDataset& dataset, const std::vector<Eigen::Isometry3d>& poses) {
@@ -30,4 +31,4 @@ inline void loadField(const std::filesystem::path& dir, DenseGrid* density,
     poses->push_back(f.T_base_camera);
 }
 
-}  // namespace ngpmpc::bench
+}  // namespace ngpmpc::recon
