@@ -35,6 +35,7 @@ int main(int argc, char** argv) {
   add(&ngpmpc::cli::addEvalControlCommand);
   add(&ngpmpc::cli::addMakeSceneCommand);
   add(&ngpmpc::cli::addEvalSuiteCommand);
+  add(&ngpmpc::cli::addAblateCommand);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

@@ -1,0 +1,171 @@
+// ngpmpc ablate: the extraction stages switched off one at a time, re-scored from the fields
+// that `eval-suite` saved (no training), Table I per seed and variant, the mean over seeds and
+// each variant's change against the defaults.
+
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+
+#include "commands.h"
+#include "ngpmpc/common/parameters.h"
+#include "ngpmpc/common/progress.h"
+#include "ngpmpc/common/transforms_json.h"
+#include "ngpmpc/recon/extraction.h"
+#include "ngpmpc/recon/saved_field.h"
+#include "ngpmpc/sim/ground_truth.h"
+#include "ngpmpc/sim/metrics.h"
+#include "ngpmpc/sim/scene_generator.h"
+
+namespace ngpmpc::cli {
+namespace {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+// Each stage after the density threshold, and the setting that switches it off.
+struct Variant {
+  const char* name;
+  const char* settings;  // "parameter=value;..." in recon::extractionParameters() names
+};
+constexpr Variant kVariants[] = {
+    {"defaults", ""},
+    {"no_floater_carving", "carve_floaters=false"},
+    {"no_specks", "min_component_m3=0"},
+    {"no_haze", "haze_peak_density=0"},
+    {"no_table_plane", "table_layer_m=0"},
+    {"no_roof_fill", "roof_fill_density=0"},
+    {"no_surface_offset", "surface_offset_m=0"},
+    {"no_visibility", "unobserved_free=true"},
+};
+const char* const kMetrics[] = {"collision_pct", "misclassification_pct", "mean_l1_cm",
+                                "max_l1_cm"};
+
+void apply(recon::ExtractionOptions* o, const std::string& settings) {
+  std::stringstream ss(settings);
+  std::string item;
+  while (std::getline(ss, item, ';')) {
+    const size_t eq = item.find('=');
+    if (eq == std::string::npos) throw std::invalid_argument("bad setting \"" + item + "\"");
+    setParameter(recon::extractionParameters(), *o, item.substr(0, eq), item.substr(eq + 1));
+  }
+}
+
+json readJson(const fs::path& p) {
+  std::ifstream in(p);
+  if (!in) throw std::runtime_error(p.string() + ": missing (run eval-suite first)");
+  return json::parse(in);
+}
+
+}  // namespace
+
+Runner addAblateCommand(CLI::App& app) {
+  auto* cmd = app.add_subcommand(
+      "ablate",
+      "each extraction stage switched off in turn, re-scored (Table I) from the fields an "
+      "eval-suite folder saved; writes ablation.json and ablation.md");
+  struct Args {
+    std::string suite, seeds = "1-30", variants;
+  };
+  auto a = std::make_shared<Args>();
+  cmd->add_option("--suite", a->suite, "an eval-suite folder")->required();
+  cmd->add_option("--seeds", a->seeds, "seeds of that folder (1-30: the tuning set)")
+      ->capture_default_str();
+  cmd->add_option("--variants", a->variants,
+                  "comma-separated subset of defaults, no_floater_carving, no_specks, no_haze, "
+                  "no_table_plane, no_roof_fill, no_surface_offset, no_visibility (default: all)");
+  return [a] {
+    std::vector<const Variant*> variants;
+    for (const Variant& v : kVariants)
+      if (a->variants.empty() ||
+          ("," + a->variants + ",").find("," + std::string(v.name) + ",") != std::string::npos)
+        variants.push_back(&v);
+    if (variants.empty()) throw std::runtime_error("--variants: no known variant named");
+    const fs::path root = a->suite;
+    json rows = json::array();
+    for (uint32_t seed : sim::parseSeedList(a->seeds)) {
+      const fs::path dir = root / ("seed-" + std::to_string(seed));
+      const json report = readJson(dir / "recon" / "report.json");
+      const sim::Scene scene = sim::loadScene(dir / "scene" / "scene.json");
+      const ScanDataset scan = readTransformsJson(dir / "scan" / "transforms.json");
+      DenseGrid density;
+      std::vector<Eigen::Isometry3d> poses;
+      recon::loadField(dir / "recon" / "field", &density, &poses);
+      const GridSpec spec = sim::metricGrid(scene);
+      const DenseGrid gt = sim::GroundTruth(scene).evaluate(spec);
+      const Eigen::AlignedBox3d workspace(scene.workspace_min, scene.workspace_max);
+      // The reconstruction's own settings, then each variant's change.
+      recon::ExtractionOptions base;
+      for (const auto& [key, value] : report["extraction"].items())
+        setParameter(recon::extractionParameters(), base, key,
+                     value.is_string() ? value.get<std::string>() : value.dump());
+      for (const Variant* v : variants) {
+        recon::ExtractionOptions o = base;
+        apply(&o, v->settings);
+        std::printf("[seed-%u] %s\n", seed, v->name);
+        const recon::ExtractionResult r =
+            recon::extractFromDensity(density, scan.intrinsics, poses, spec, workspace, o);
+        const sim::EsdfMetrics m = sim::computeEsdfMetrics(gt, r.esdf);
+        json row = m.toJson();
+        row.erase("accuracy_curve");
+        row["seed"] = seed;
+        row["variant"] = v->name;
+        rows.push_back(row);
+      }
+    }
+    // Means over seeds per variant, and their change against the defaults.
+    json means = json::object();
+    for (const Variant* v : variants) {
+      json mean = json::object();
+      for (const char* k : kMetrics) {
+        double sum = 0;
+        int n = 0;
+        for (const json& r : rows)
+          if (r["variant"] == v->name && r[k].is_number()) {
+            sum += r[k].get<double>();
+            ++n;
+          }
+        mean[k] = n ? json(sum / n) : json(nullptr);
+      }
+      means[v->name] = mean;
+    }
+    std::ostringstream md;
+    md << "| variant | collision % | misclass. % | mean L1 cm | max L1 cm |\n| --- | --- | --- | "
+          "--- | --- |\n";
+    for (const Variant* v : variants) {
+      md << "| " << v->name;
+      for (const char* k : kMetrics) {
+        const json& x = means[v->name][k];
+        char buf[64];
+        if (!x.is_number()) {
+          std::snprintf(buf, sizeof buf, " | -");
+        } else if (std::abs(x.get<double>()) >= 1e6) {
+          std::snprintf(buf, sizeof buf, " | inf");  // uncovered points read as FLT_MAX
+        } else if (means.contains("defaults") && means["defaults"][k].is_number() &&
+                   v->name != std::string("defaults")) {
+          std::snprintf(buf, sizeof buf, " | %.3f (%+.3f)", x.get<double>(),
+                        x.get<double>() - means["defaults"][k].get<double>());
+        } else {
+          std::snprintf(buf, sizeof buf, " | %.3f", x.get<double>());
+        }
+        md << buf;
+      }
+      md << " |\n";
+    }
+    const json out = {{"format", "ngpmpc-ablation/1"},
+                      {"suite", a->suite},
+                      {"seeds", a->seeds},
+                      {"rows", rows},
+                      {"means", means}};
+    std::ofstream(root / "ablation.json") << out.dump(2) << "\n";
+    std::ofstream(root / "ablation.md") << "# Ablation over seeds " << a->seeds << "\n\n"
+                                        << md.str();
+    std::printf("%s", md.str().c_str());
+    std::printf("wrote %s and %s\n", (root / "ablation.json").c_str(),
+                (root / "ablation.md").c_str());
+  };
+}
+
+}  // namespace ngpmpc::cli
