@@ -68,6 +68,7 @@ Runner addAblateCommand(CLI::App& app) {
       "eval-suite folder saved; writes ablation.json and ablation.md");
   struct Args {
     std::string suite, seeds = "1-30", variants;
+    std::vector<std::string> extra;
   };
   auto a = std::make_shared<Args>();
   cmd->add_option("--suite", a->suite, "an eval-suite folder")->required();
@@ -76,12 +77,28 @@ Runner addAblateCommand(CLI::App& app) {
   cmd->add_option("--variants", a->variants,
                   "comma-separated subset of defaults, no_floater_carving, no_specks, no_haze, "
                   "no_table_plane, no_roof_fill, no_surface_offset, no_visibility (default: all)");
+  cmd->add_option("--variant", a->extra,
+                  "one more variant, NAME=SETTINGS with SETTINGS as parameter=value;... (for "
+                  "example floor=workspace_floor=true); repeatable");
   return [a] {
+    // Variants of the command line: their names and settings live in `texts`.
+    std::vector<std::string> texts = a->extra;
+    std::vector<Variant> own;
+    for (std::string& t : texts) {
+      const size_t eq = t.find('=');
+      if (eq == std::string::npos || eq == 0)
+        throw std::runtime_error("--variant: expected NAME=SETTINGS, got \"" + t + "\"");
+      t[eq] = '\0';
+      own.push_back({t.c_str(), t.c_str() + eq + 1});
+      recon::ExtractionOptions check;
+      apply(&check, own.back().settings);  // a bad setting fails before any work
+    }
     std::vector<const Variant*> variants;
     for (const Variant& v : kVariants)
       if (a->variants.empty() ||
           ("," + a->variants + ",").find("," + std::string(v.name) + ",") != std::string::npos)
         variants.push_back(&v);
+    for (const Variant& v : own) variants.push_back(&v);
     if (variants.empty()) throw std::runtime_error("--variants: no known variant named");
     const fs::path root = a->suite;
     json rows = json::array();
@@ -144,6 +161,7 @@ Runner addAblateCommand(CLI::App& app) {
         } else if (std::abs(x.get<double>()) >= 1e6) {
           std::snprintf(buf, sizeof buf, " | inf");  // uncovered points read as FLT_MAX
         } else if (means.contains("defaults") && means["defaults"][k].is_number() &&
+                   std::abs(means["defaults"][k].get<double>()) < 1e6 &&
                    v->name != std::string("defaults")) {
           std::snprintf(buf, sizeof buf, " | %.3f (%+.3f)", x.get<double>(),
                         x.get<double>() - means["defaults"][k].get<double>());

@@ -205,6 +205,12 @@ ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& c
       r.seconds_floaters += since(t0);
       t0 = Clock::now();
     }
+    if (o.workspace_floor) {
+      t0 = Clock::now();
+      r.floor_voxels = solidFloor(field_grid, workspace.min().z());
+      r.seconds_floaters += since(t0);
+      t0 = Clock::now();
+    }
     first = marchingCubes(field_grid);
     r.seconds_mesh = since(t0);
     // Visibility: a density-free voxel is observed when the segment from some camera to it is

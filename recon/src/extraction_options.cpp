@@ -8,7 +8,7 @@ namespace {
 using P = Parameter<ExtractionOptions>;
 using O = ExtractionOptions;
 
-const std::array<P, 20> kParameters = {{
+const std::array<P, 21> kParameters = {{
     {"mesh_voxel_m", "--mesh-voxel", "m", 0.0005, 0.05, "density sampling for marching cubes",
      &O::mesh_voxel_m},
     {"surface", "--surface", "", 0, 0,
@@ -69,6 +69,9 @@ const std::array<P, 20> kParameters = {{
      "density surface: under a solid roof, voxels of the same column down to the table with at "
      "least this density are solid: an object's unseen inside (0: off)",
      &O::roof_fill_density},
+    {"workspace_floor", "--workspace-floor", "", 0, 0,
+     "space below the workspace's bottom face is solid (the workspace stands on the table)",
+     &O::workspace_floor},
     {"surface_offset_m", "--surface-offset", "m", -0.01, 0.005,
      "the ESDF's zero level lies this far inside the mesh: the density surface's measured "
      "outward bias; negative grows the obstacles",

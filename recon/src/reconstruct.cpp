@@ -214,6 +214,8 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
                            {"columns_flattened", geo.table_columns}};
   report["roof_fill_share"] =
       geo.density_voxels ? double(geo.roof_voxels) / double(geo.density_voxels) : 0.0;
+  report["floor_share"] =
+      geo.density_voxels ? double(geo.floor_voxels) / double(geo.density_voxels) : 0.0;
   report["floater_share"] =
       geo.density_voxels ? double(geo.floater_voxels) / double(geo.density_voxels) : 0.0;
   std::ofstream(out_dir / "report.json") << report.dump(2) << "\n";

@@ -264,6 +264,31 @@ TEST(SpeckRemoval, SmallDensityInTheAirIsFreed) {
   EXPECT_THROW(extractGeometry(field, kCamera, poses, spec, ws, o), std::invalid_argument);
 }
 
+// A table without density (an untextured top the field did not learn) with a sphere on it: the
+// ESDF knows no table, unless the workspace floor is solid. The rule only adds solid space.
+TEST(WorkspaceFloor, AnUnseenTableTopComesBackAsTheWorkspaceFloor) {
+  const Eigen::Vector3f c(0.5f, 0.f, 0.05f);
+  AnalyticField field([&](const Eigen::Vector3f& p) { return (p - c).norm() < 0.05f; });
+  const Eigen::AlignedBox3d ws(Eigen::Vector3d(0.4, -0.1, 0.0), Eigen::Vector3d(0.6, 0.1, 0.12));
+  const GridSpec spec = GridSpec::covering(ws.min(), ws.max(), 0.004);
+  const std::vector<Eigen::Isometry3d> poses = ring(c.cast<double>(), 0.35, 0.3, 12);
+  ExtractionOptions o;
+  o.surface_offset_m = 0;
+  o.unobserved_free = true;  // the cameras see through the missing table: the rule alone
+  const ExtractionResult without = extractGeometry(field, kCamera, poses, spec, ws, o);
+  const Eigen::Vector3d above_table(0.44, 0.07, 0.02);
+  EXPECT_GT(without.esdf.sample(above_table), 0.03f);  // nearest surface: the sphere
+  EXPECT_EQ(without.floor_voxels, 0);
+  o.workspace_floor = true;
+  const ExtractionResult with = extractGeometry(field, kCamera, poses, spec, ws, o);
+  EXPECT_GT(with.floor_voxels, 0);
+  EXPECT_NEAR(with.esdf.sample(above_table), 0.02, 0.002);  // to the floor, on its face
+  EXPECT_LT(with.occupancy.sample(Eigen::Vector3d(0.44, 0.07, -0.006)), 0.f);  // under it
+  EXPECT_LT(with.esdf.sample(c.cast<double>()), -0.04f);  // the sphere as before
+  EXPECT_NEAR(with.esdf.sample(Eigen::Vector3d(0.5, 0.0, 0.11)),
+              without.esdf.sample(Eigen::Vector3d(0.5, 0.0, 0.11)), 0.002);
+}
+
 // A slab of low density (haze, 50/m, over a 30/m threshold) in the air is freed; the sphere and the
 // table, whose density rises steeply at their surfaces, stay, and so does the sphere's hidden
 // inside.

@@ -121,6 +121,25 @@ int64_t flattenTable(DenseGrid& field, const DenseGrid& density, const TablePlan
 }
 
 // ExtractionOptions::roof_fill_density. Returns the number of voxels made solid.
+int64_t solidFloor(DenseGrid& field, double floor_z) {
+  const GridSpec& g = field.spec();
+  const double voxel = g.voxel_size_m.z();
+  int64_t made = 0;
+  for (int k = 0; k < g.dims.z(); ++k) {
+    // Voxels above the floor (negative below it), within the field's clamp.
+    const float d = std::max(-kFieldClamp, float((g.point(0, 0, k).z() - floor_z) / voxel));
+    if (d >= kFieldClamp) break;
+    for (int i = 0; i < g.dims.x(); ++i)
+      for (int j = 0; j < g.dims.y(); ++j) {
+        float& f = field.at(i, j, k);
+        if (f < d) continue;
+        made += f >= 0 && d < 0;
+        f = d;
+      }
+  }
+  return made;
+}
+
 int64_t fillUnderRoofs(DenseGrid& field, const DenseGrid& density, const TablePlane& plane,
                        double fill_density) {
   const GridSpec& g = field.spec();

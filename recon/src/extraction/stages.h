@@ -154,6 +154,11 @@ int64_t freeHaze(DenseGrid& field_grid, const DenseGrid& density, const Extracti
 int64_t flattenTable(DenseGrid& field, const DenseGrid& density, const TablePlane& plane,
                      double layer_m, double peak_density);
 
+/// ExtractionOptions::workspace_floor: voxels below `floor_z` become solid, and the field
+/// within kFieldClamp voxels above it no more than the distance to it (in voxels), so that
+/// the surface lies on the floor where nothing nearer does. Returns the voxels made solid.
+int64_t solidFloor(DenseGrid& field, double floor_z);
+
 /// ExtractionOptions::roof_fill_density. Returns the number of voxels made solid.
 int64_t fillUnderRoofs(DenseGrid& field, const DenseGrid& density, const TablePlane& plane,
                        double min_density);

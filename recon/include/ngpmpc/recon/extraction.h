@@ -49,6 +49,7 @@ struct ExtractionResult {
   TablePlane table;            ///< the fitted table top (kDensity with `table_layer_m` > 0)
   int64_t table_columns = 0;   ///< columns whose surface was put on the table plane
   int64_t roof_voxels = 0;     ///< voxels made solid by `roof_fill_density`
+  int64_t floor_voxels = 0;    ///< voxels made solid by `workspace_floor`
   double open_edge_share = 0;  ///< of the mesh edges inside the workspace
   double seconds_density = 0, seconds_mesh = 0, seconds_visibility = 0, seconds_esdf = 0,
          seconds_floaters = 0;
