@@ -247,7 +247,11 @@ void JobScheduler::run(const std::string& job_id) {
   pb::Job job;
   {
     std::lock_guard lock(mutex_);
-    live = live_.at(job_id);
+    // A cancel between the worker taking the id off the queue and this lock found the job
+    // still queued and ended it: nothing to run.
+    const auto it = live_.find(job_id);
+    if (it == live_.end()) return;
+    live = it->second;
     live->job.set_state(pb::JOB_RUNNING);
     live->job.set_stage(pb::STAGE_LOADING);
     live->job.set_attempts(live->job.attempts() + 1);
