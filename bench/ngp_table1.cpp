@@ -20,9 +20,9 @@
 #include "ngpmpc/common/progress.h"
 #include "ngpmpc/recon/extraction.h"
 #include "ngpmpc/recon/reconstruct.h"
+#include "ngpmpc/recon/saved_field.h"
 #include "ngpmpc/sim/ground_truth.h"
 #include "ngpmpc/sim/metrics.h"
-#include "ngpmpc/recon/saved_field.h"
 
 using namespace ngpmpc;
 

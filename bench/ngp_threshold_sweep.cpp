@@ -25,12 +25,12 @@
 #include "ngpmpc/common/progress.h"
 #include "ngpmpc/recon/extraction.h"
 #include "ngpmpc/recon/reconstruct.h"
+#include "ngpmpc/recon/saved_field.h"
 #include "ngpmpc/robot/esdf_map.h"
 #include "ngpmpc/sim/control_eval.h"
 #include "ngpmpc/sim/ground_truth.h"
 #include "ngpmpc/sim/metrics.h"
 #include "ngpmpc/sim/plots.h"
-#include "ngpmpc/recon/saved_field.h"
 
 using namespace ngpmpc;
 

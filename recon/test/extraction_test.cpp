@@ -275,6 +275,7 @@ TEST(WorkspaceFloor, AnUnseenTableTopComesBackAsTheWorkspaceFloor) {
   ExtractionOptions o;
   o.surface_offset_m = 0;
   o.unobserved_free = true;  // the cameras see through the missing table: the rule alone
+  o.workspace_floor = false;
   const ExtractionResult without = extractGeometry(field, kCamera, poses, spec, ws, o);
   const Eigen::Vector3d above_table(0.44, 0.07, 0.02);
   EXPECT_GT(without.esdf.sample(above_table), 0.03f);  // nearest surface: the sphere
@@ -375,6 +376,7 @@ TEST_F(TableFlattening, SoftTopIsPutOnItsPlaneAndObjectsStay) {
   // Without the rule: the threshold's surface 4.5 mm up, the haze solid, the hole open.
   ExtractionOptions off = on;
   off.table_layer_m = 0;
+  off.workspace_floor = false;  // the table rule's own effect (the floor would close the hole)
   const ExtractionResult k = run(off);
   EXPECT_FALSE(k.table.found);
   EXPECT_EQ(k.table_columns, 0);

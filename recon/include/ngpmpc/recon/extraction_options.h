@@ -66,8 +66,9 @@ struct ExtractionOptions {
   /// Space below the workspace's bottom face is solid, with the surface on that face where
   /// nothing nearer lies: the workspace stands on the table, so what is under its floor is the
   /// table even where the table has too little texture to carry density. Fail-safe (it only
-  /// makes space solid); off for data whose workspace does not stand on a support.
-  bool workspace_floor = false;
+  /// makes space solid); off for data whose workspace does not stand on a support. On by the
+  /// tuning set: docs/SCENE_GENERATOR.md, "Tuning record".
+  bool workspace_floor = true;
   /// The ESDF's zero level lies this far inside the mesh (m; the ESDF is the signed distance to
   /// the mesh plus this), against the density surface's outward bias. Negative values grow the
   /// obstacles (a safety margin). The mesh itself is not moved.
