@@ -38,7 +38,7 @@ constexpr Variant kVariants[] = {
     {"no_table_plane", "table_layer_m=0"},
     {"no_roof_fill", "roof_fill_density=0"},
     {"no_surface_offset", "surface_offset_m=0"},
-    {"no_visibility", "unobserved_free=true"},
+    {"no_visibility", "unobserved=free"},
 };
 const char* const kMetrics[] = {"collision_pct", "misclassification_pct", "mean_l1_cm",
                                 "max_l1_cm"};
@@ -99,6 +99,10 @@ Runner addAblateCommand(CLI::App& app) {
           ("," + a->variants + ",").find("," + std::string(v.name) + ",") != std::string::npos)
         variants.push_back(&v);
     for (const Variant& v : own) variants.push_back(&v);
+    for (const Variant* v : variants) {
+      recon::ExtractionOptions check;
+      apply(&check, v->settings);  // every variant's settings are valid before any work
+    }
     if (variants.empty()) throw std::runtime_error("--variants: no known variant named");
     const fs::path root = a->suite;
     json rows = json::array();

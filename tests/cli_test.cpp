@@ -183,7 +183,7 @@ TEST(Cli, EvalSuiteRunsResumesAndRedoesChangedSteps) {
   EXPECT_NE(r.output.find("eval-esdf    running"), std::string::npos) << r.output;
 
   // The ablation re-scores the saved field: its defaults row is the suite's own Table I.
-  r = run("ablate --suite " + dir.string() + " --seeds 3 --variants defaults,no_haze");
+  r = run("ablate --suite " + dir.string() + " --seeds 3 --variants defaults,no_visibility");
   ASSERT_EQ(r.status, 0) << r.output;
   const nlohmann::json ablation = readJson(dir / "ablation.json");
   const nlohmann::json t1 = readJson(dir / "seed-3" / "table1.json");
@@ -193,7 +193,7 @@ TEST(Cli, EvalSuiteRunsResumesAndRedoesChangedSteps) {
               1e-9);
   EXPECT_NEAR(ablation["rows"][0]["misclassification_pct"].get<double>(),
               t1["misclassification_pct"].get<double>(), 1e-9);
-  EXPECT_TRUE(ablation["means"].contains("no_haze"));
+  EXPECT_TRUE(ablation["means"].contains("no_visibility"));
 
   r = run("eval-suite --seeds 3-1 --out " + dir.string());
   EXPECT_EQ(r.status, 1);
