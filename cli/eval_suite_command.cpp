@@ -161,7 +161,9 @@ std::string markdown(const json& suite) {
   }
   row("**mean**", suite["mean"]);
   row("**worst**", suite["worst"]);
-  md << "| paper (8k steps) | 6.5 | 0.9 | 0.4 | 2.8 | | | | |\n";
+  md << "| paper (8k steps)";
+  for (const PaperRow& r : kPaperRow) md << " | " << r.value;
+  md << " | | | | |\n";
   return md.str();
 }
 
@@ -272,6 +274,8 @@ Runner addEvalSuiteCommand(CLI::App& app) {
     for (const json& s : scenes)
       if (!s.contains("error") && (!far || distanceFromPaper(s) > distanceFromPaper(*far)))
         far = &s;
+    json paper = json::object();
+    for (const PaperRow& r : kPaperRow) paper[r.metric] = r.value;
     json suite = {{"format", "ngpmpc-suite/1"},
                   {"seeds", a->seeds},
                   {"profile", a->profile},
@@ -281,11 +285,7 @@ Runner addEvalSuiteCommand(CLI::App& app) {
                   {"scenes", scenes},
                   {"mean", mean},
                   {"worst", worst},
-                  {"paper_row",
-                   {{"collision_pct", 6.5},
-                    {"misclassification_pct", 0.9},
-                    {"mean_l1_cm", 0.4},
-                    {"max_l1_cm", 2.8}}},
+                  {"paper_row", paper},
                   {"failed", failed}};
     if (far) {
       const fs::path slice = root / ("seed-" + std::to_string((*far)["seed"].get<uint32_t>())) /

@@ -147,7 +147,9 @@ TEST(Cli, MakeSceneIsDeterministicPerSeed) {
 TEST(Cli, EvalSuiteRunsResumesAndRedoesChangedSteps) {
   const auto dir = kOut / "suite";
   std::filesystem::remove_all(dir);
+  // A 6 mm density grid keeps each extraction short (also under the sanitizers).
   const std::string base = "eval-suite --seeds 3 --views 10 --pairs 1 --out " + dir.string() +
+                           " --reconstruct-arg=--mesh-voxel --reconstruct-arg=0.006" +
                            " --reconstruct-arg=--iterations ";
   Result r = run(base + "--reconstruct-arg=40");
   ASSERT_EQ(r.status, 0) << r.output;

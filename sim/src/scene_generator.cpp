@@ -33,7 +33,6 @@ class Rng {
   double uniform(double a, double b) { return a + (b - a) * uniform(); }
   int integer(int a, int b) { return a + int(gen_() % uint32_t(b - a + 1)); }  // [a, b]
   bool chance(double p) { return uniform() < p; }
-  uint32_t seed() { return gen_(); }
 
  private:
   std::mt19937 gen_;
