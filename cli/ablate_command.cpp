@@ -59,6 +59,25 @@ json readJson(const fs::path& p) {
   return json::parse(in);
 }
 
+// The ESDF grid the reconstruction wrote (report.json's esdf_grid), so that a variant's field
+// is scored exactly as eval-esdf scored the reconstruction's own.
+GridSpec reportedEsdfGrid(const json& report, const fs::path& where) {
+  try {
+    const json& g = report.at("esdf_grid");
+    GridSpec spec;
+    for (int a = 0; a < 3; ++a) {
+      spec.origin_m[a] = g.at("origin").at(a).get<double>();
+      spec.voxel_size_m[a] = g.at("voxel").at(a).get<double>();
+      spec.dims[a] = g.at("dims").at(a).get<int>();
+      if (!(spec.voxel_size_m[a] > 0) || spec.dims[a] < 1)
+        throw std::invalid_argument("voxel must be positive and dims at least 1");
+    }
+    return spec;
+  } catch (const std::exception& e) {
+    throw std::runtime_error(where.string() + ": esdf_grid: " + e.what());
+  }
+}
+
 }  // namespace
 
 Runner addAblateCommand(CLI::App& app) {
@@ -116,6 +135,7 @@ Runner addAblateCommand(CLI::App& app) {
       recon::loadField(dir / "recon" / "field", &density, &poses);
       const GridSpec spec = sim::metricGrid(scene);
       const DenseGrid gt = sim::GroundTruth(scene).evaluate(spec);
+      const GridSpec esdf_spec = reportedEsdfGrid(report, dir / "recon" / "report.json");
       const Eigen::AlignedBox3d workspace(scene.workspace_min, scene.workspace_max);
       // The reconstruction's own settings, then each variant's change.
       recon::ExtractionOptions base;
@@ -127,7 +147,7 @@ Runner addAblateCommand(CLI::App& app) {
         apply(&o, v->settings);
         std::printf("[seed-%u] %s\n", seed, v->name);
         const recon::ExtractionResult r =
-            recon::extractFromDensity(density, scan.intrinsics, poses, spec, workspace, o);
+            recon::extractFromDensity(density, scan.intrinsics, poses, esdf_spec, workspace, o);
         const sim::EsdfMetrics m = sim::computeEsdfMetrics(gt, r.esdf);
         json row = m.toJson();
         row.erase("accuracy_curve");

@@ -118,6 +118,12 @@ class SeedRun {
   json seconds_ = json::object();
 };
 
+std::vector<std::string> withExtra(std::vector<std::string> args,
+                                   const std::vector<std::string>& extra) {
+  args.insert(args.end(), extra.begin(), extra.end());
+  return args;
+}
+
 double number(const json& j, const char* key) {
   return j.contains(key) && j[key].is_number() ? j[key].get<double>() : NAN;
 }
@@ -177,7 +183,7 @@ Runner addEvalSuiteCommand(CLI::App& app) {
   struct Args {
     std::string seeds = "1001-1006", profile = "realistic", out, ycb_dir;
     int views = 120, pairs = 20;
-    std::vector<std::string> reconstruct_args;
+    std::vector<std::string> render_args, reconstruct_args, esdf_args, control_args;
   };
   auto a = std::make_shared<Args>();
   cmd->add_option("--seeds", a->seeds, "seeds, as 1001-1006 or 1,4,7-9 (1-30: tuning set)")
@@ -192,9 +198,16 @@ Runner addEvalSuiteCommand(CLI::App& app) {
   cmd->add_option("--pairs", a->pairs, "Table II start/goal pairs per scene")
       ->check(CLI::Range(1, 1000))
       ->capture_default_str();
+  // Extra arguments per step, one flag per argument: --reconstruct-arg=--iterations
+  // --reconstruct-arg=1000. They are part of the step's command line, so a change redoes it.
+  cmd->add_option("--render-arg", a->render_args, "extra argument for every render (repeatable)");
   cmd->add_option("--reconstruct-arg", a->reconstruct_args,
                   "extra argument for every reconstruct (repeat the flag for each, e.g. "
                   "--reconstruct-arg=--iterations --reconstruct-arg=1000)");
+  cmd->add_option("--eval-esdf-arg", a->esdf_args,
+                  "extra argument for every eval-esdf (repeatable, e.g. --eval-esdf-arg=--voxel)");
+  cmd->add_option("--eval-control-arg", a->control_args,
+                  "extra argument for every eval-control (repeatable)");
   cmd->add_option("--ycb-dir", a->ycb_dir,
                   "folder of the YCB meshes (default: ../shared/data/ycb)");
   return [a] {
@@ -219,20 +232,24 @@ Runner addEvalSuiteCommand(CLI::App& app) {
       try {
         run.step("make-scene", {"make-scene", "--seed", std::to_string(seeds[i]), "--out", scene,
                                 "--ycb-dir", ycb});
-        run.step("render", {"render", scene, "--out", (dir / "scan").string(), "--profile",
-                            a->profile, "--views", std::to_string(a->views), "--seed",
-                            std::to_string(seeds[i]), "--true-poses"});
+        run.step("render", withExtra({"render", scene, "--out", (dir / "scan").string(),
+                                      "--profile", a->profile, "--views", std::to_string(a->views),
+                                      "--seed", std::to_string(seeds[i]), "--true-poses"},
+                                     a->render_args));
         // The trained field is kept (recon/field): ablations re-score it without training.
         std::vector<std::string> rec = {"reconstruct",  (dir / "scan" / "transforms.json").string(),
                                         "--out",        (dir / "recon").string(),
                                         "--save-field", (dir / "recon" / "field").string()};
-        rec.insert(rec.end(), a->reconstruct_args.begin(), a->reconstruct_args.end());
-        run.step("reconstruct", rec);
-        run.step("eval-esdf", {"eval-esdf", scene, esdf, "--json", (dir / "table1.json").string(),
-                               "--plots", (dir / "plots").string()});
-        run.step("eval-control",
-                 {"eval-control", scene, esdf, "--json", (dir / "table2.json").string(), "--pairs",
-                  std::to_string(a->pairs), "--seed", std::to_string(seeds[i])});
+        run.step("reconstruct", withExtra(rec, a->reconstruct_args));
+        run.step("eval-esdf",
+                 withExtra({"eval-esdf", scene, esdf, "--json", (dir / "table1.json").string(),
+                            "--plots", (dir / "plots").string()},
+                           a->esdf_args));
+        run.step(
+            "eval-control",
+            withExtra({"eval-control", scene, esdf, "--json", (dir / "table2.json").string(),
+                       "--pairs", std::to_string(a->pairs), "--seed", std::to_string(seeds[i])},
+                      a->control_args));
         const json t1 = readJson(dir / "table1.json"), t2 = readJson(dir / "table2.json");
         const json report = readJson(dir / "recon" / "report.json");
         for (const PaperRow& r : kPaperRow) s[r.metric] = t1[r.metric];
@@ -281,7 +298,10 @@ Runner addEvalSuiteCommand(CLI::App& app) {
                   {"profile", a->profile},
                   {"views", a->views},
                   {"pairs", a->pairs},
+                  {"render_args", a->render_args},
                   {"reconstruct_args", a->reconstruct_args},
+                  {"eval_esdf_args", a->esdf_args},
+                  {"eval_control_args", a->control_args},
                   {"scenes", scenes},
                   {"mean", mean},
                   {"worst", worst},

@@ -147,9 +147,16 @@ TEST(Cli, MakeSceneIsDeterministicPerSeed) {
 TEST(Cli, EvalSuiteRunsResumesAndRedoesChangedSteps) {
   const auto dir = kOut / "suite";
   std::filesystem::remove_all(dir);
-  // A 6 mm density grid keeps each extraction short (also under the sanitizers).
+  // Small images, short training, 6 mm density and 1 cm ESDF grids and short control runs keep each
+  // step short (also under the sanitizers); the extra arguments reach their steps.
   const std::string base = "eval-suite --seeds 3 --views 10 --pairs 1 --out " + dir.string() +
-                           " --reconstruct-arg=--mesh-voxel --reconstruct-arg=0.006" +
+                           " --render-arg=--width --render-arg=160 --render-arg=--height"
+                           " --render-arg=120 --render-arg=--spp --render-arg=1"
+                           " --eval-control-arg=--particles --eval-control-arg=64"
+                           " --eval-control-arg=--steps --eval-control-arg=150"
+                           " --reconstruct-arg=--mesh-voxel --reconstruct-arg=0.006"
+                           " --reconstruct-arg=--esdf-voxel --reconstruct-arg=0.01"
+                           " --reconstruct-arg=--samples-per-batch --reconstruct-arg=8192" +
                            " --reconstruct-arg=--iterations ";
   Result r = run(base + "--reconstruct-arg=40");
   ASSERT_EQ(r.status, 0) << r.output;
@@ -162,6 +169,8 @@ TEST(Cli, EvalSuiteRunsResumesAndRedoesChangedSteps) {
     EXPECT_TRUE(suite["worst"].contains(k)) << k;
   }
   EXPECT_NE(readText(dir / "suite.md").find("| generated-3 |"), std::string::npos);
+  EXPECT_NE(readText(dir / "seed-3" / ".render.done").find("--width 160"), std::string::npos);
+  EXPECT_NE(readText(dir / "seed-3" / ".eval-control.done").find("--steps 150"), std::string::npos);
   EXPECT_TRUE(std::filesystem::exists(dir / "worst_sdf_slice.png"));
   // The trained field is kept for ablations.
   EXPECT_TRUE(std::filesystem::exists(dir / "seed-3" / "recon" / "field" / "density.esdf"));
