@@ -1,3 +1,4 @@
+#include <algorithm>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -36,7 +37,9 @@ Runner addEvalEsdfCommand(CLI::App& app) {
     progress.finish();
     sim::EsdfMetrics m = sim::computeEsdfMetrics(gt, prediction);
     m.seconds += progress.elapsedSeconds();
+    const std::vector<sim::PartErrors> parts = sim::errorsByPart(truth, gt, prediction);
     nlohmann::json j = m.toJson();
+    j["by_part"] = sim::toJson(parts);
     j["scene"] = scene.name;
     j["esdf"] = a->esdf;
     std::ofstream out(a->json);
@@ -56,6 +59,17 @@ Runner addEvalEsdfCommand(CLI::App& app) {
     std::printf("%-24s %12.3f\n", "max_l1_cm", show(m.max_l1_cm));
     std::printf("%-24s %12lld\n", "points", (long long)m.points);
     std::printf("%-24s %12.1f\n", "seconds", m.seconds);
+    if (!parts.empty()) {
+      // Each error point charged to the solid whose surface is nearest: which object fails.
+      std::printf("\nwhere the errors lie (points, by nearest surface; all in %s by_part):\n",
+                  a->json.c_str());
+      std::printf("  %-26s %10s %12s %12s %10s\n", "part", "collision", "false solid", "L1 > 1 cm",
+                  "max L1 cm");
+      for (size_t n = 0; n < std::min<size_t>(parts.size(), 8); ++n)
+        std::printf("  %-26s %10lld %12lld %12lld %10.2f\n", parts[n].name.c_str(),
+                    (long long)parts[n].collisions, (long long)parts[n].false_solid,
+                    (long long)parts[n].large_l1, show(parts[n].max_l1_cm));
+    }
   };
 }
 

@@ -73,6 +73,22 @@ double GroundTruth::signedDistance(const Eigen::Vector3d& p) const {
   return best;
 }
 
+int GroundTruth::nearestPart(const Eigen::Vector3d& p) const {
+  double best = std::abs(tableDistance(p));
+  int part = -1;
+  for (size_t i = 0; i < scene_.objects.size(); ++i) {
+    const SceneObject& o = scene_.objects[i];
+    if (o.bounds_base.exteriorDistance(p) >= best) continue;
+    const double d = std::abs(o.shape->signedDistance(o.T_base_object.inverse() * p,
+                                                      /*open_base=*/o.gluedBase(), /*bound=*/best));
+    if (d < best) {
+      best = d;
+      part = int(i);
+    }
+  }
+  return part;
+}
+
 DenseGrid GroundTruth::evaluate(const GridSpec& spec, Progress* progress) const {
   DenseGrid grid(spec);
   tbb::parallel_for(tbb::blocked_range<int>(0, spec.dims.x()),

@@ -1,8 +1,11 @@
 #include "ngpmpc/sim/metrics.h"
 
 #include <tbb/blocked_range.h>
+#include <tbb/enumerable_thread_specific.h>
+#include <tbb/parallel_for.h>
 #include <tbb/parallel_reduce.h>
 
+#include <algorithm>
 #include <array>
 #include <chrono>
 #include <cmath>
@@ -106,6 +109,64 @@ EsdfMetrics computeEsdfMetrics(const DenseGrid& truth, const DenseGrid& predicti
         {0.1 * (t + 1), total.near ? double(total.below[t]) / double(total.near) : 1.0});
   m.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return m;
+}
+
+std::vector<PartErrors> errorsByPart(const GroundTruth& truth, const DenseGrid& truth_grid,
+                                     const DenseGrid& prediction) {
+  constexpr double kLargeL1M = 0.01;
+  const GridSpec& spec = truth_grid.spec();
+  const size_t n = truth.scene().objects.size() + 1;  // the last is the table
+  const std::vector<PartErrors> none(n);
+  tbb::enumerable_thread_specific<std::vector<PartErrors>> local(none);
+  tbb::parallel_for(0, spec.dims.x(), [&](int i) {
+    std::vector<PartErrors>& parts = local.local();
+    for (int j = 0; j < spec.dims.y(); ++j)
+      for (int k = 0; k < spec.dims.z(); ++k) {
+        const double g = truth_grid.at(i, j, k);
+        const Eigen::Vector3d x = spec.point(i, j, k);
+        const double p = prediction.sample(x);
+        const bool collision = g < 0 && p > 0, false_solid = g > 0 && p < 0;
+        const double err = std::abs(g) <= kNearSurfaceM ? std::abs(p - g) : 0.0;
+        const bool large = err > kLargeL1M;  // +inf (uncovered) included
+        if (!collision && !false_solid && !large) continue;
+        const int part = truth.nearestPart(x);
+        PartErrors& e = parts[part < 0 ? n - 1 : size_t(part)];
+        e.collisions += collision;
+        e.false_solid += false_solid;
+        if (large) {
+          ++e.large_l1;
+          e.max_l1_cm = std::max(e.max_l1_cm, 100.0 * err);
+        }
+      }
+  });
+  std::vector<PartErrors> total(n);
+  for (size_t m = 0; m < n; ++m)
+    total[m].name = m + 1 < n ? truth.scene().objects[m].name : "table";
+  for (const std::vector<PartErrors>& parts : local)
+    for (size_t m = 0; m < n; ++m) {
+      total[m].collisions += parts[m].collisions;
+      total[m].false_solid += parts[m].false_solid;
+      total[m].large_l1 += parts[m].large_l1;
+      total[m].max_l1_cm = std::max(total[m].max_l1_cm, parts[m].max_l1_cm);
+    }
+  std::erase_if(total, [](const PartErrors& e) {
+    return e.collisions == 0 && e.false_solid == 0 && e.large_l1 == 0;
+  });
+  std::stable_sort(total.begin(), total.end(), [](const PartErrors& a, const PartErrors& b) {
+    return a.collisions + a.false_solid > b.collisions + b.false_solid;
+  });
+  return total;
+}
+
+nlohmann::json toJson(const std::vector<PartErrors>& parts) {
+  nlohmann::json j = nlohmann::json::array();
+  for (const PartErrors& e : parts)
+    j.push_back({{"name", e.name},
+                 {"collision_points", e.collisions},
+                 {"false_solid_points", e.false_solid},
+                 {"large_l1_points", e.large_l1},
+                 {"max_l1_cm", finiteOrNull(e.max_l1_cm)}});
+  return j;
 }
 
 nlohmann::json EsdfMetrics::toJson() const {

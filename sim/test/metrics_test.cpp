@@ -65,6 +65,52 @@ TEST_F(MetricsOnBundledScene, ShiftByOneCentimetre) {
   EXPECT_GT(m.accuracy_curve[10].share, 0.99);  // 1.1 cm
 }
 
+TEST_F(MetricsOnBundledScene, ErrorsAreChargedToTheNearestSolid) {
+  const GroundTruth truth(*scene_);
+  const Eigen::AlignedBox3d& b = scene_->objects[0].bounds_base;
+  EXPECT_EQ(truth.nearestPart(Eigen::Vector3d(b.center().x(), b.center().y(), b.max().z() + 0.001)),
+            0);
+  // A shell 5 mm deep inside object 0 predicted free, a layer 1-5 mm over the bare table
+  // predicted solid (errors under 1 cm both), and one point 3 cm off near object 1.
+  DenseGrid prediction = *truth_;
+  const GridSpec& spec = truth_->spec();
+  int64_t shell = 0, layer = 0;
+  int64_t far_point = -1;
+  for (int i = 0; i < spec.dims.x(); ++i)
+    for (int j = 0; j < spec.dims.y(); ++j)
+      for (int k = 0; k < spec.dims.z(); ++k) {
+        const float g = truth_->at(i, j, k);
+        if (std::abs(g) > 0.01f) continue;
+        const int part = truth.nearestPart(spec.point(i, j, k));
+        if (part == 0 && g < 0 && g > -0.005f) {
+          prediction.at(i, j, k) = 0.004f;
+          ++shell;
+        } else if (part == -1 && g > 0.001f && g < 0.005f) {
+          prediction.at(i, j, k) = -0.004f;
+          ++layer;
+        } else if (part == 1 && g > 0.005f && far_point < 0) {
+          prediction.at(i, j, k) = g + 0.03f;
+          far_point = spec.index(i, j, k);
+        }
+      }
+  ASSERT_GT(shell, 100);
+  ASSERT_GT(layer, 1000);
+  ASSERT_GE(far_point, 0);
+  const std::vector<PartErrors> parts = errorsByPart(truth, *truth_, prediction);
+  ASSERT_EQ(parts.size(), 3u);
+  EXPECT_EQ(parts[0].name, "table");  // most misclassified first
+  EXPECT_EQ(parts[0].false_solid, layer);
+  EXPECT_EQ(parts[0].collisions, 0);
+  EXPECT_EQ(parts[1].name, scene_->objects[0].name);
+  EXPECT_EQ(parts[1].collisions, shell);
+  EXPECT_EQ(parts[1].false_solid, 0);
+  EXPECT_EQ(parts[1].large_l1, 0);
+  EXPECT_EQ(parts[2].name, scene_->objects[1].name);
+  EXPECT_EQ(parts[2].large_l1, 1);
+  EXPECT_NEAR(parts[2].max_l1_cm, 3.0, 1e-4);
+  EXPECT_EQ(toJson(parts)[2]["large_l1_points"], 1);
+}
+
 TEST(Metrics, PointsOutsideThePredictionArePredictedFree) {
   // A small truth grid; the prediction covers only its lower half in x.
   const GridSpec spec = GridSpec::cellCentres({0, 0, 0}, {1, 1, 1}, {10, 10, 10});

@@ -30,6 +30,10 @@ class GroundTruth {
   /// Signed distance of the table alone.
   double tableDistance(const Eigen::Vector3d& p_base) const;
 
+  /// The solid whose own surface is nearest to `p_base` (least |signed distance|): an index
+  /// into scene().objects, or -1 for the table. For telling where errors lie.
+  int nearestPart(const Eigen::Vector3d& p_base) const;
+
   /// Evaluates the field at every sample of `spec`, on all cores, reporting to `progress`.
   DenseGrid evaluate(const GridSpec& spec, Progress* progress = nullptr) const;
 

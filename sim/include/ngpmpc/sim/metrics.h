@@ -5,6 +5,7 @@
 #include <vector>
 
 #include "ngpmpc/common/dense_grid.h"
+#include "ngpmpc/sim/ground_truth.h"
 #include "ngpmpc/sim/scene.h"
 
 namespace ngpmpc::sim {
@@ -39,5 +40,21 @@ struct EsdfMetrics {
 /// Compares a prediction with ground truth sampled on `metricGrid` (`truth` must be on that
 /// grid). The prediction is read by trilinear interpolation; outside its grid p = +inf.
 EsdfMetrics computeEsdfMetrics(const DenseGrid& truth, const DenseGrid& prediction);
+
+/// Where the errors of a prediction lie, per solid of the scene: each point is charged to the
+/// solid whose own surface is nearest (GroundTruth::nearestPart).
+struct PartErrors {
+  std::string name;         ///< the object's name, or "table"
+  int64_t collisions = 0;   ///< points with g < 0 and p > 0
+  int64_t false_solid = 0;  ///< points with g > 0 and p < 0
+  int64_t large_l1 = 0;     ///< near-surface points (|g| <= 5 cm) with |p - g| above 1 cm
+  double max_l1_cm = 0;     ///< the largest of those errors (0 when there is none)
+};
+
+/// The scene's parts with any error, most misclassified points (collisions plus false solid)
+/// first. `truth_grid` is `truth` sampled on metricGrid, as for computeEsdfMetrics.
+std::vector<PartErrors> errorsByPart(const GroundTruth& truth, const DenseGrid& truth_grid,
+                                     const DenseGrid& prediction);
+nlohmann::json toJson(const std::vector<PartErrors>& parts);
 
 }  // namespace ngpmpc::sim
