@@ -2,6 +2,7 @@
 // that `eval-suite` saved (no training), Table I per seed and variant, the mean over seeds and
 // each variant's change against the defaults.
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -134,7 +135,8 @@ Runner addAblateCommand(CLI::App& app) {
       std::vector<Eigen::Isometry3d> poses;
       recon::loadField(dir / "recon" / "field", &density, &poses);
       const GridSpec spec = sim::metricGrid(scene);
-      const DenseGrid gt = sim::GroundTruth(scene).evaluate(spec);
+      const sim::GroundTruth truth(scene);
+      const DenseGrid gt = truth.evaluate(spec);
       const GridSpec esdf_spec = reportedEsdfGrid(report, dir / "recon" / "report.json");
       const Eigen::AlignedBox3d workspace(scene.workspace_min, scene.workspace_max);
       // The reconstruction's own settings, then each variant's change.
@@ -151,6 +153,10 @@ Runner addAblateCommand(CLI::App& app) {
         const sim::EsdfMetrics m = sim::computeEsdfMetrics(gt, r.esdf);
         json row = m.toJson();
         row.erase("accuracy_curve");
+        // Where this variant's errors lie: the five parts with the most misclassified points.
+        std::vector<sim::PartErrors> parts = sim::errorsByPart(truth, gt, r.esdf);
+        parts.resize(std::min<size_t>(parts.size(), 5));
+        row["by_part"] = sim::toJson(parts);
         row["seed"] = seed;
         row["variant"] = v->name;
         rows.push_back(row);

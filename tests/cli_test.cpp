@@ -205,6 +205,10 @@ TEST(Cli, EvalSuiteRunsResumesAndRedoesChangedSteps) {
   EXPECT_NEAR(ablation["rows"][0]["misclassification_pct"].get<double>(),
               t1["misclassification_pct"].get<double>(), 1e-9);
   EXPECT_TRUE(ablation["means"].contains("no_visibility"));
+  // Both say where the errors lie, by part; a 40-step field has errors somewhere.
+  ASSERT_TRUE(t1["by_part"].is_array());
+  EXPECT_FALSE(t1["by_part"].empty());
+  EXPECT_TRUE(ablation["rows"][0]["by_part"].is_array());
 
   r = run("eval-suite --seeds 3-1 --out " + dir.string());
   EXPECT_EQ(r.status, 1);

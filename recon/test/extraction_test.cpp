@@ -109,7 +109,7 @@ TEST(Extraction, SurfaceOffsetMovesTheZeroLevelInside) {
   o.unobserved_free = true;
   o.surface_offset_m = 0;
   const ExtractionResult flat = sphereOnTable(o);
-  o.surface_offset_m = 0.001;  // the default's value, set here so that the test says it
+  o.surface_offset_m = 0.001;
   const ExtractionResult shifted = sphereOnTable(o);
   ASSERT_EQ(flat.esdf.values().size(), shifted.esdf.values().size());
   for (size_t n = 0; n < flat.esdf.values().size(); ++n)

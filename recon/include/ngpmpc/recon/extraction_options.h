@@ -71,8 +71,9 @@ struct ExtractionOptions {
   bool workspace_floor = true;
   /// The ESDF's zero level lies this far inside the mesh (m; the ESDF is the signed distance to
   /// the mesh plus this), against the density surface's outward bias. Negative values grow the
-  /// obstacles (a safety margin). The mesh itself is not moved.
-  double surface_offset_m = 0.001;
+  /// obstacles (a safety margin). The mesh itself is not moved. 0.5 mm on the generator's
+  /// tuning seeds 1-2 (docs/SCENE_GENERATOR.md): 1 mm missed 4.3 % of the obstacles' inside.
+  double surface_offset_m = 0.0005;
   bool unobserved_free = false;  ///< space no camera saw is occupied unless this is set
   double margin_m = 0.02;        ///< density grid beyond the ESDF grid and workspace
 };
