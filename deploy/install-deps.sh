@@ -19,6 +19,7 @@ packages=(
   libgtest-dev libgmock-dev libbenchmark-dev
   clang libclang-rt-14-dev
   linux-libc-dev
+  python3 python3-canmatrix
 )
 # Kernel-interface tests (tests/kernel): Debian's kernel with its vcan and vivid modules, booted
 # under QEMU with a busybox initramfs. Installed after the rest; where a machine cannot take a

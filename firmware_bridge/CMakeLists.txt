@@ -30,5 +30,6 @@ if(NGPMPC_BUILD_TESTS)
     SOURCES test/e2e_test.cpp test/dbc_test.cpp test/mock_bus_test.cpp test/joint_drive_test.cpp
             test/bridge_test.cpp test/socketcan_test.cpp
     LIBS ngpmpc_bridge)
-  target_compile_definitions(bus_test PRIVATE NGPMPC_DBC="${PROJECT_SOURCE_DIR}/proto/joint_bus.dbc")
+  target_compile_definitions(bus_test PRIVATE NGPMPC_DBC="${PROJECT_SOURCE_DIR}/proto/joint_bus.dbc"
+    NGPMPC_DBC_DUMP="${CMAKE_CURRENT_SOURCE_DIR}/test/dbc_dump.py")
 endif()

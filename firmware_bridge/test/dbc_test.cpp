@@ -4,9 +4,12 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <cstdio>
 #include <cstring>
 #include <fstream>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <random>
 #include <regex>
 
@@ -106,6 +109,66 @@ TEST(Dbc, FileAndCodecAgreeOnEveryMessageAndSignal) {
     // The E2E fields sit where e2e.h puts them.
     EXPECT_EQ(d.signals.at("E2E_CRC").start, 0);
     EXPECT_EQ(d.signals.at("E2E_Counter").start, 8);
+  }
+}
+
+// Other tools must read the same file: numbers in plain decimals (a reader that drops exponent
+// forms such as 1e-06 silently loses every Position and Velocity), and a second, independent
+// reader (canmatrix, Debian's python3-canmatrix) sees every message and signal of the codec.
+TEST(Dbc, NumbersAreWrittenAsPlainDecimals) {
+  std::ifstream in(NGPMPC_DBC);
+  ASSERT_TRUE(in);
+  const std::regex numbers(R"re(^ SG_ .*\(([^,]+),([^)]+)\) \[([^|]+)\|([^\]]+)\].*$)re");
+  const std::regex plain(R"re(^-?[0-9]+(\.[0-9]+)?$)re");
+  std::string line;
+  int signals = 0;
+  while (std::getline(in, line)) {
+    std::smatch m;
+    if (!std::regex_match(line, m, numbers)) continue;
+    ++signals;
+    for (int k = 1; k <= 4; ++k)
+      EXPECT_TRUE(std::regex_match(std::string(m[k]), plain)) << line << ": \"" << m[k] << "\"";
+  }
+  EXPECT_EQ(signals, 110);
+}
+
+TEST(Dbc, ASecondIndependentReaderSeesTheCodecsLayout) {
+  const std::string command =
+      std::string("/usr/bin/python3 ") + NGPMPC_DBC_DUMP + " " + NGPMPC_DBC + " 2>/dev/null";
+  FILE* pipe = popen(command.c_str(), "r");
+  ASSERT_NE(pipe, nullptr);
+  std::string text;
+  char buf[4096];
+  for (size_t n; (n = fread(buf, 1, sizeof buf, pipe)) > 0;) text.append(buf, n);
+  ASSERT_EQ(pclose(pipe), 0) << command << " failed (is python3-canmatrix installed? "
+                             << "deploy/install-deps.sh installs it)";
+  const nlohmann::json dbc = nlohmann::json::parse(text);
+  std::map<uint32_t, const nlohmann::json*> by_id;
+  for (const nlohmann::json& m : dbc["messages"]) by_id[m["id"].get<uint32_t>()] = &m;
+  ASSERT_EQ(by_id.size(), messageSpecs().size());
+  for (const MessageSpec& m : messageSpecs()) {
+    SCOPED_TRACE(m.name);
+    ASSERT_TRUE(by_id.count(m.id));
+    const nlohmann::json& d = *by_id.at(m.id);
+    EXPECT_EQ(d["name"], m.name);
+    EXPECT_EQ(d["dlc"], m.dlc);
+    EXPECT_EQ(d["senders"], nlohmann::json::array({m.sender}));
+    ASSERT_EQ(d["signals"].size(), m.signals.size());
+    for (const SignalSpec& s : m.signals) {
+      SCOPED_TRACE(s.name);
+      const auto it = std::find_if(d["signals"].begin(), d["signals"].end(),
+                                   [&](const nlohmann::json& x) { return x["name"] == s.name; });
+      ASSERT_NE(it, d["signals"].end());
+      EXPECT_EQ((*it)["start"], s.start_bit);
+      EXPECT_EQ((*it)["length"], s.length);
+      EXPECT_EQ((*it)["intel"], true);
+      EXPECT_EQ((*it)["signed"], s.is_signed);
+      EXPECT_DOUBLE_EQ((*it)["factor"].get<double>(), s.factor);
+      EXPECT_DOUBLE_EQ((*it)["offset"].get<double>(), s.offset);
+      EXPECT_DOUBLE_EQ((*it)["minimum"].get<double>(), s.minimum);
+      EXPECT_DOUBLE_EQ((*it)["maximum"].get<double>(), s.maximum);
+      EXPECT_EQ((*it)["unit"], s.unit);
+    }
   }
 }
 
