@@ -111,16 +111,17 @@ int main(int argc, char** argv) {
     const auto& c = bridge.counters();
     spdlog::info(
         "crc_errors={} sequence_errors={} duplicates={} rejected_commands={} "
-        "ignored_commands={} accepted_commands={} watchdog_trips={} faults={} "
-        "emergency_stops={} states_sent={} send_failures={} exit",
-        c.crc_errors, c.sequence_errors, c.duplicates, c.rejected_commands, c.ignored_commands,
-        c.accepted_commands, c.watchdog_trips, c.faults, c.emergency_stops, c.states_sent,
-        c.send_failures);
+        "rejected_controls={} ignored_commands={} accepted_commands={} watchdog_trips={} "
+        "faults={} emergency_stops={} states_sent={} send_failures={} exit",
+        c.crc_errors, c.sequence_errors, c.duplicates, c.rejected_commands, c.rejected_controls,
+        c.ignored_commands, c.accepted_commands, c.watchdog_trips, c.faults, c.emergency_stops,
+        c.states_sent, c.send_failures);
     if (!status_json.empty()) {
       nlohmann::json j = {{"crc_errors", c.crc_errors},
                           {"sequence_errors", c.sequence_errors},
                           {"duplicates", c.duplicates},
                           {"rejected_commands", c.rejected_commands},
+                          {"rejected_controls", c.rejected_controls},
                           {"ignored_commands", c.ignored_commands},
                           {"accepted_commands", c.accepted_commands},
                           {"watchdog_trips", c.watchdog_trips},

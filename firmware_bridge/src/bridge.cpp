@@ -104,6 +104,14 @@ void Bridge::handleControl(const can_frame& f) {
     ++counters_.duplicates;
     return;
   }
+  if (s == bus::E2eStatus::kWrongSequence) {
+    // A jump of the alive counter: lost or injected frames. The checker takes the new
+    // sequence from here, so a master that restarted is heard from its next frame on.
+    ++counters_.sequence_errors;
+    ++counters_.rejected_controls;
+    log("drive control rejected: wrong alive-counter sequence");
+    return;
+  }
   bus::DriveControlMsg m;
   bus::decode(f, &m);
   for (int j = 0; j < joints(); ++j) {
@@ -201,6 +209,7 @@ void Bridge::cycle(int64_t now) {
     Joint& jt = joints_[j];
     if (jt.state == DriveState::kEnabled && now - jt.last_command_ns > watchdog_ns) {
       ++counters_.watchdog_trips;
+      control_check_.reset();  // the master went silent: its next control frame starts anew
       jt.drive.brake();
       setState(
           j, DriveState::kDisabled,
@@ -278,7 +287,10 @@ void Bridge::run(const std::atomic<bool>& stop) {
       for (int n = 0; n < 8192; ++n) {
         const bus::ReceiveStatus s = bus_.receive(&rx, next);
         if (s == bus::ReceiveStatus::kFrame) {
-          handleFrame(rx.frame, rx.timestamp_ns);
+          // The watchdog's time is this process's own monotonic clock at reception, never the
+          // transport's timestamp (the kernel's is realtime-derived: a clock step would
+          // stretch or shorten the watchdog).
+          handleFrame(rx.frame, monotonicNs());
         } else if (s == bus::ReceiveStatus::kErrorFrame) {
           if (bus_.state() != bus_state) {
             log(std::string("bus ") + bus_.name() + ": " + bus::toString(bus_state) + " -> " +

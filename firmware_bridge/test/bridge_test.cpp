@@ -5,7 +5,12 @@
 
 #include <gtest/gtest.h>
 
+#include <atomic>
 #include <deque>
+#include <mutex>
+#include <thread>
+
+#include "ngpmpc/common/clock.h"
 
 namespace ngpmpc::bridge {
 namespace {
@@ -162,6 +167,29 @@ TEST_F(Fixture, WatchdogHoldsAndDisablesWithinItsTimePlusBraking) {
   EXPECT_NEAR(bridge.drive(0).position(), stop, 1e-3);
 }
 
+TEST_F(Fixture, DriveControlOutsideTheCounterWindowIsRejectedAndCounted) {
+  enable();
+  control_counter += 5;  // a jump of 6: frames injected or lost
+  control(DriveRequest::kDisable);
+  EXPECT_EQ(bridge.state(0), DriveState::kEnabled);
+  EXPECT_EQ(bridge.counters().rejected_controls, 1u);
+  EXPECT_EQ(bridge.counters().sequence_errors, 1u);
+  ASSERT_FALSE(log.empty());
+  EXPECT_NE(log.back().find("wrong alive-counter sequence"), std::string::npos) << log.back();
+  // The checker follows the new sequence: the next frame in it is obeyed.
+  control(DriveRequest::kDisable);
+  EXPECT_EQ(bridge.state(0), DriveState::kDisabled);
+  // After the watchdog (the master went silent), a restarted master's first frame counts.
+  control(DriveRequest::kEnable);
+  ASSERT_EQ(bridge.state(0), DriveState::kEnabled);
+  advance(150);
+  ASSERT_EQ(bridge.state(0), DriveState::kDisabled);
+  control_counter = 0;
+  control(DriveRequest::kEnable);
+  EXPECT_EQ(bridge.state(0), DriveState::kEnabled);
+  EXPECT_EQ(bridge.counters().rejected_controls, 1u);
+}
+
 TEST_F(Fixture, CorruptFramesAreRejectedAndCountedRepeatedFailuresFault) {
   enable();
   can_frame f;
@@ -240,6 +268,64 @@ TEST_F(Fixture, EmergencyStopBrakesEveryDriveAtOnceAndLatches) {
   control(DriveRequest::kFaultReset);
   control(DriveRequest::kEnable);
   EXPECT_EQ(bridge.state(0), DriveState::kEnabled);
+}
+
+// Delivers queued frames stamped 10 s in the future, as a transport's realtime-derived receive
+// time reads after the system clock stepped.
+class SkewedBus final : public bus::CanTransport {
+ public:
+  void push(const can_frame& f) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    queue_.push_back(f);
+  }
+  bool send(const can_frame&) override { return true; }
+  bus::ReceiveStatus receive(bus::ReceivedFrame* out, int64_t deadline_ns) override {
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      if (!queue_.empty()) {
+        out->frame = queue_.front();
+        out->timestamp_ns = monotonicNs() + 10'000'000'000;
+        queue_.pop_front();
+        return bus::ReceiveStatus::kFrame;
+      }
+    }
+    const int64_t wait = std::min<int64_t>(deadline_ns - monotonicNs(), 1'000'000);
+    if (wait > 0) std::this_thread::sleep_for(std::chrono::nanoseconds(wait));
+    return bus::ReceiveStatus::kTimeout;
+  }
+  bus::BusState state() const override { return bus::BusState::kErrorActive; }
+  bus::TransportCounters counters() const override { return {}; }
+  const std::string& name() const override { return name_; }
+
+ private:
+  std::mutex mutex_;
+  std::deque<can_frame> queue_;
+  std::string name_ = "skewed";
+};
+
+TEST(BridgeRun, WatchdogRunsOnTheBridgesOwnClockAtReception) {
+  SkewedBus bus;
+  Bridge bridge{bus, limits(), std::vector<double>(7, 0.1), BridgeOptions{}, {}};
+  std::atomic<bool> stop{false};
+  std::thread t([&] { bridge.run(stop); });
+  bus::DriveControlMsg m;
+  m.request.fill(DriveRequest::kEnable);
+  can_frame f;
+  ASSERT_TRUE(bus::encode(m, 0, &f));
+  bus.push(f);
+  for (int k = 0; k < 10; ++k) {  // 100 ms of commands, then silence
+    for (int j = 0; j < 7; ++j) {
+      ASSERT_TRUE(bus::encode(bus::JointCommandMsg{j, 0.1, 0}, uint8_t(k % 15), &f));
+      bus.push(f);
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  std::this_thread::sleep_for(std::chrono::milliseconds(400));  // the watchdog is 100 ms
+  stop = true;
+  t.join();
+  EXPECT_GT(bridge.counters().accepted_commands, 0u);
+  EXPECT_EQ(bridge.counters().watchdog_trips, 7u)
+      << "the frames' timestamps, 10 s ahead, kept the watchdog from tripping";
 }
 
 TEST(BridgeOptions, InvalidOptionsNameTheField) {

@@ -159,6 +159,12 @@ BusReachResult runBusReach(bus::CanTransport& bus, const model::RobotModel& mode
   int64_t last_enable = monotonicNs();
   if (!wait([&] {
         if (monotonicNs() - last_enable > 200'000'000) {
+          // Requests again (the bridge drops a control frame outside its counter window, as
+          // the first one of a restarted master can be).
+          JointBusStates now_st;
+          master.latest(&now_st);
+          if (anyIn(now_st, DriveState::kFault) || anyIn(now_st, DriveState::kEmergencyStop))
+            master.sendRequest(DriveRequest::kFaultReset);
           master.sendRequest(DriveRequest::kEnable);
           last_enable = monotonicNs();
         }

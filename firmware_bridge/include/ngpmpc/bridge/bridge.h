@@ -48,6 +48,7 @@ struct BridgeCounters {
   uint64_t crc_errors = 0, sequence_errors = 0, duplicates = 0;
   uint64_t rejected_commands = 0;  ///< failed a limit or jump check
   uint64_t ignored_commands = 0;   ///< valid, but the drive was not enabled
+  uint64_t rejected_controls = 0;  ///< drive control frames outside the alive-counter window
   uint64_t accepted_commands = 0;
   uint64_t watchdog_trips = 0, faults = 0, emergency_stops = 0;
   uint64_t states_sent = 0, send_failures = 0;
