@@ -1,5 +1,7 @@
 # Tests that cross components: the ngpmpc command line end to end.
-ngpmpc_add_test(NAME cli_test LABELS integration SOURCES cli_test.cpp
+# The eval-suite test runs every step four times: 21 s in Release, 214 s under the sanitizers
+# alone on 2 cores; the timeout leaves room for a loaded CI machine.
+ngpmpc_add_test(NAME cli_test LABELS integration TIMEOUT 1200 SOURCES cli_test.cpp
   LIBS ngpmpc_common nlohmann_json::nlohmann_json)
 target_compile_definitions(cli_test PRIVATE NGPMPC_CLI="$<TARGET_FILE:ngpmpc>")
 add_dependencies(cli_test ngpmpc)
