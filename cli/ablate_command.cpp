@@ -11,6 +11,7 @@
 #include <sstream>
 
 #include "commands.h"
+#include "ngpmpc/common/esdf_vdb.h"
 #include "ngpmpc/common/parameters.h"
 #include "ngpmpc/common/progress.h"
 #include "ngpmpc/common/transforms_json.h"
@@ -58,25 +59,6 @@ json readJson(const fs::path& p) {
   std::ifstream in(p);
   if (!in) throw std::runtime_error(p.string() + ": missing (run eval-suite first)");
   return json::parse(in);
-}
-
-// The ESDF grid the reconstruction wrote (report.json's esdf_grid), so that a variant's field
-// is scored exactly as eval-esdf scored the reconstruction's own.
-GridSpec reportedEsdfGrid(const json& report, const fs::path& where) {
-  try {
-    const json& g = report.at("esdf_grid");
-    GridSpec spec;
-    for (int a = 0; a < 3; ++a) {
-      spec.origin_m[a] = g.at("origin").at(a).get<double>();
-      spec.voxel_size_m[a] = g.at("voxel").at(a).get<double>();
-      spec.dims[a] = g.at("dims").at(a).get<int>();
-      if (!(spec.voxel_size_m[a] > 0) || spec.dims[a] < 1)
-        throw std::invalid_argument("voxel must be positive and dims at least 1");
-    }
-    return spec;
-  } catch (const std::exception& e) {
-    throw std::runtime_error(where.string() + ": esdf_grid: " + e.what());
-  }
 }
 
 }  // namespace
@@ -137,7 +119,9 @@ Runner addAblateCommand(CLI::App& app) {
       const GridSpec spec = sim::metricGrid(scene);
       const sim::GroundTruth truth(scene);
       const DenseGrid gt = truth.evaluate(spec);
-      const GridSpec esdf_spec = reportedEsdfGrid(report, dir / "recon" / "report.json");
+      // The reconstruction's own ESDF grid (its dense file's header): each variant is extracted
+      // onto it, as eval-esdf scored the reconstruction.
+      const GridSpec esdf_spec = readEsdf(dir / "recon" / "esdf.esdf").spec();
       const Eigen::AlignedBox3d workspace(scene.workspace_min, scene.workspace_max);
       // The reconstruction's own settings, then each variant's change.
       recon::ExtractionOptions base;

@@ -205,7 +205,7 @@ Runner addEvalSuiteCommand(CLI::App& app) {
                   "extra argument for every reconstruct (repeat the flag for each, e.g. "
                   "--reconstruct-arg=--iterations --reconstruct-arg=1000)");
   cmd->add_option("--eval-esdf-arg", a->esdf_args,
-                  "extra argument for every eval-esdf (repeatable, e.g. --eval-esdf-arg=--voxel)");
+                  "extra argument for every eval-esdf (repeatable)");
   cmd->add_option("--eval-control-arg", a->control_args,
                   "extra argument for every eval-control (repeatable)");
   cmd->add_option("--ycb-dir", a->ycb_dir,
