@@ -28,6 +28,7 @@ find_package(spdlog REQUIRED)
 find_package(Threads REQUIRED)
 find_package(Protobuf REQUIRED)
 find_package(gRPC CONFIG REQUIRED)
+find_package(OpenSSL REQUIRED)  # SHA-256 and constant-time compare of bearer tokens
 find_package(SQLite3 REQUIRED)
 find_package(ZLIB REQUIRED)
 

@@ -15,7 +15,7 @@ packages=(
   libyaml-cpp-dev liburdfdom-dev liburdfdom-headers-dev
   libsqlite3-dev
   libgrpc++-dev libprotobuf-dev protobuf-compiler protobuf-compiler-grpc
-  zlib1g-dev openssl
+  zlib1g-dev openssl libssl-dev
   libgtest-dev libgmock-dev libbenchmark-dev
   clang libclang-rt-14-dev
   linux-libc-dev

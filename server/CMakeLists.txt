@@ -5,11 +5,12 @@ add_library(ngpmpc_service STATIC
   src/sqlite_db.cpp
   src/frame_store.cpp
   src/job_scheduler.cpp
+  src/reflection_service.cpp
   src/service.cpp)
 target_include_directories(ngpmpc_service PUBLIC include)
 target_link_libraries(ngpmpc_service
   PUBLIC ngpmpc_recon ngpmpc_common ngpmpc_proto gRPC::grpc++
-  PRIVATE gRPC::grpc++_reflection SQLite::SQLite3 ZLIB::ZLIB spdlog::spdlog opencv_imgcodecs)
+  PRIVATE ngpmpc_reflection_proto OpenSSL::Crypto SQLite::SQLite3 ZLIB::ZLIB spdlog::spdlog opencv_imgcodecs)
 ngpmpc_target_defaults(ngpmpc_service)
 ngpmpc_layer(ngpmpc_service server)
 
@@ -23,5 +24,5 @@ ngpmpc_target_defaults(ngpmpc-server)
 if(NGPMPC_BUILD_TESTS)
   # The store and the scheduler in one process (the gRPC service from outside: tests/service_test).
   ngpmpc_add_test(NAME server_test LABELS unit SOURCES test/store_scheduler_test.cpp
-    LIBS ngpmpc_service opencv_imgcodecs)
+    LIBS ngpmpc_service opencv_imgcodecs SQLite::SQLite3)
 endif()

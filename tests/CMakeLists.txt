@@ -39,20 +39,10 @@ if(NOT NGPMPC_SANITIZE)
 endif()
 
 # The reconstruction server over gRPC on loopback, ngpmpc-server as a separate process.
-set(probe_dir ${CMAKE_CURRENT_BINARY_DIR}/gen)
-add_custom_command(
-  OUTPUT ${probe_dir}/reflection_probe.pb.cc ${probe_dir}/reflection_probe.grpc.pb.cc
-         ${probe_dir}/reflection_probe.pb.h ${probe_dir}/reflection_probe.grpc.pb.h
-  COMMAND ${CMAKE_COMMAND} -E make_directory ${probe_dir}
-  COMMAND protobuf::protoc --proto_path=${CMAKE_CURRENT_SOURCE_DIR} --cpp_out=${probe_dir}
-          --grpc_out=${probe_dir} --plugin=protoc-gen-grpc=${NGPMPC_GRPC_CPP_PLUGIN}
-          ${CMAKE_CURRENT_SOURCE_DIR}/reflection_probe.proto
-  DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/reflection_probe.proto)
 ngpmpc_add_test(NAME service_test LABELS service SERIAL
-  SOURCES service_test.cpp ${probe_dir}/reflection_probe.pb.cc
-          ${probe_dir}/reflection_probe.grpc.pb.cc
-  LIBS ngpmpc_recon_client ngpmpc_common ZLIB::ZLIB opencv_core opencv_imgcodecs)
-target_include_directories(service_test SYSTEM PRIVATE ${probe_dir})
+  SOURCES service_test.cpp
+  LIBS ngpmpc_recon_client ngpmpc_reflection_proto ngpmpc_common ZLIB::ZLIB opencv_core
+       opencv_imgcodecs)
 target_compile_definitions(service_test PRIVATE
   NGPMPC_CLI="$<TARGET_FILE:ngpmpc>"
   NGPMPC_SERVER="$<TARGET_FILE:ngpmpc-server>"

@@ -481,6 +481,37 @@ TEST_F(Hil, EmergencyStopStopsEveryDriveWithinOneStatePeriod) {
   EXPECT_NE(robot_->log().find("emergency stop: holding"), std::string::npos) << robot_->log();
   const auto last = listener_->states();
   EXPECT_EQ(last.back().second.state, DriveState::kEmergencyStop);
+
+  // A restarted robot does not release the latch: it refuses to move, and the drives stay
+  // stopped. Only the operator's clear-estop releases them (to Disabled, holding).
+  const int64_t t_restart = monotonicNs();
+  startRobot();
+  EXPECT_EQ(robot_->wait(30), 1) << robot_->log();
+  EXPECT_NE(robot_->log().find("latched emergency stop"), std::string::npos) << robot_->log();
+  EXPECT_NE(robot_->log().find("clear-estop"), std::string::npos) << robot_->log();
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  for (const auto& [t, m] : listener_->states()) {
+    if (t <= t_restart) continue;
+    ASSERT_TRUE(m.state == DriveState::kEmergencyStop && m.velocity_rad_s == 0)
+        << "drive " << m.joint + 1 << " left the emergency stop";
+  }
+  ChildProcess clear({NGPMPC_ROBOT, "clear-estop", "--bus", "mock:" + bus_, "--reason",
+                      "cell inspected by the test", "--reason-code", "42"},
+                     (kOut / (bus_ + "-clear.log")).string());
+  EXPECT_EQ(clear.wait(20), 0) << clear.log();
+  EXPECT_NE(clear.log().find("cell inspected by the test"), std::string::npos) << clear.log();
+  const int64_t t_cleared = listener_->waitFor(
+      [](const auto& s) {
+        for (const auto& m : s)
+          if (m.state != DriveState::kDisabled) return false;
+        return true;
+      },
+      2.0, t_restart);
+  EXPECT_GE(t_cleared, 0);
+  const nlohmann::json b = stopBridge();
+  EXPECT_EQ(b["emergency_stop_clears"], 1);
+  EXPECT_NE(bridge_->log().find("emergency stop cleared by node 3, reason 42"), std::string::npos)
+      << bridge_->log();
 }
 
 }  // namespace

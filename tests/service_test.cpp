@@ -5,6 +5,7 @@
 // data folder, the scan upload helpers and the status checks), and the bad-input table, the
 // kill and restart cases, TLS and tokens read best beside each other against that one fixture.
 
+#include <google/protobuf/descriptor.pb.h>
 #include <gtest/gtest.h>
 #include <zlib.h>
 
@@ -20,7 +21,7 @@
 #include "ngpmpc/common/crc32.h"
 #include "ngpmpc/common/esdf_vdb.h"
 #include "ngpmpc/robot/reconstruction_client.h"
-#include "reflection_probe.grpc.pb.h"
+#include "reflection.grpc.pb.h"
 
 namespace fs = std::filesystem;
 using ngpmpc::robot::ClientOptions;
@@ -812,35 +813,84 @@ TEST_F(ServiceTest, RobotReconstructCommandWritesTheResults) {
   EXPECT_NE(text.find("UNAVAILABLE"), std::string::npos) << text;
 }
 
-// Health answers without a token; reflection lists the services only when enabled.
-TEST_F(ServiceTest, HealthAndReflection) {
-  auto services = [](const Server& s) {
-    auto stub = grpc::reflection::v1alpha::ServerReflection::NewStub(
+// Health answers without a token; reflection answers only when enabled and, like every method,
+// only to a caller with a token: then it lists the services and describes them.
+TEST_F(ServiceTest, HealthAndReflectionBehindTheToken) {
+  namespace rfl = grpc::reflection::v1alpha;
+  auto ask = [](const Server& s, const std::string& token, const rfl::ServerReflectionRequest& r,
+                rfl::ServerReflectionResponse* out) {
+    auto stub = rfl::ServerReflection::NewStub(
         grpc::CreateChannel(s.target(), grpc::InsecureChannelCredentials()));
     grpc::ClientContext c;
     c.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+    if (!token.empty()) c.AddMetadata("authorization", "Bearer " + token);
     auto stream = stub->ServerReflectionInfo(&c);
-    grpc::reflection::v1alpha::ServerReflectionRequest request;
-    request.set_list_services("");
-    stream->Write(request);
+    stream->Write(r);
     stream->WritesDone();
-    std::string names;
-    grpc::reflection::v1alpha::ServerReflectionResponse response;
-    while (stream->Read(&response))
-      for (const auto& service : response.list_services_response().service())
-        names += service.name() + " ";
+    while (stream->Read(out)) {
+    }
     const grpc::Status status = stream->Finish();
-    return status.ok() ? names : "error " + RpcError::codeName(status.error_code());
+    return status.ok() ? std::string("OK") : RpcError::codeName(status.error_code());
   };
+  rfl::ServerReflectionRequest list;
+  list.set_list_services("");
   const fs::path token_file = kOut / "health_tokens";
   std::ofstream(token_file) << kToken << "\n";
   Server with(freshDataDir("reflection_on"), {"--reflection", "--token-file", token_file.string()});
   ReconstructionClient(optionsFor(with)).waitUntilServing(10);  // no token needed for health
-  const std::string names = services(with);
+  rfl::ServerReflectionResponse response;
+  EXPECT_EQ(ask(with, "", list, &response), "UNAUTHENTICATED");
+  EXPECT_EQ(ask(with, std::string(kToken) + "x", list, &response), "UNAUTHENTICATED");
+  ASSERT_EQ(ask(with, kToken, list, &response), "OK");
+  std::string names;
+  for (const auto& service : response.list_services_response().service())
+    names += service.name() + " ";
   EXPECT_NE(names.find("ngpmpc.reconstruction.v1.Reconstruction"), std::string::npos) << names;
   EXPECT_NE(names.find("grpc.health.v1.Health"), std::string::npos) << names;
+  // The service's file, which a tool such as grpcurl needs to build requests.
+  rfl::ServerReflectionRequest symbol;
+  symbol.set_file_containing_symbol("ngpmpc.reconstruction.v1.Reconstruction");
+  ASSERT_EQ(ask(with, kToken, symbol, &response), "OK");
+  ASSERT_GE(response.file_descriptor_response().file_descriptor_proto_size(), 1);
+  google::protobuf::FileDescriptorProto file;
+  ASSERT_TRUE(file.ParseFromString(response.file_descriptor_response().file_descriptor_proto(0)));
+  EXPECT_EQ(file.package(), "ngpmpc.reconstruction.v1");
+  ASSERT_EQ(file.service_size(), 1);
+  EXPECT_GE(file.service(0).method_size(), 10);
+  symbol.set_file_containing_symbol("no.such.Symbol");
+  ASSERT_EQ(ask(with, kToken, symbol, &response), "OK");
+  EXPECT_EQ(response.error_response().error_code(), int(grpc::StatusCode::NOT_FOUND));
+  EXPECT_EQ(with.log().find(kToken), std::string::npos);
+
   Server without(freshDataDir("reflection_off"));
-  EXPECT_EQ(services(without), "error UNIMPLEMENTED");
+  EXPECT_EQ(ask(without, "", list, &response), "UNIMPLEMENTED");
+}
+
+// An address other machines can reach is served only with TLS and a token, or with an explicit
+// --insecure that is logged as a warning.
+TEST_F(ServiceTest, AnOpenListenAddressNeedsTlsAndATokenOrInsecure) {
+  const auto start = [&](const std::string& name, const std::vector<std::string>& extra) {
+    std::vector<std::string> argv = {
+        NGPMPC_SERVER, "--data",      freshDataDir(name).string(),       "--listen",
+        "0.0.0.0:0",   "--port-file", (kOut / (name + ".port")).string()};
+    argv.insert(argv.end(), extra.begin(), extra.end());
+    auto p = std::make_unique<ngpmpc::test::ChildProcess>(argv, (kOut / (name + ".log")).string());
+    for (int i = 0; i < 1000 && !fs::exists(kOut / (name + ".port")) && p->wait(0) < 0; ++i)
+      std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    return p;
+  };
+  auto refused = start("open_refused", {});
+  EXPECT_EQ(refused->wait(10), 1);
+  EXPECT_NE(refused->log().find("0.0.0.0:0 is reachable from other machines"), std::string::npos)
+      << refused->log();
+  EXPECT_NE(refused->log().find("--insecure"), std::string::npos);
+  EXPECT_FALSE(fs::exists(kOut / "open_refused.port"));
+
+  auto insecure = start("open_insecure", {"--insecure"});
+  ASSERT_TRUE(fs::exists(kOut / "open_insecure.port")) << insecure->log();
+  EXPECT_NE(insecure->log().find("event=insecure_listen"), std::string::npos) << insecure->log();
+  insecure->signal(SIGTERM);
+  EXPECT_EQ(insecure->wait(20), 0);
 }
 
 // Settings from a config file: a frames-per-scan limit of 2 refuses the third frame, names the

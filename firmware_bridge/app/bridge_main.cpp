@@ -112,10 +112,11 @@ int main(int argc, char** argv) {
     spdlog::info(
         "crc_errors={} sequence_errors={} duplicates={} rejected_commands={} "
         "rejected_controls={} ignored_commands={} accepted_commands={} watchdog_trips={} "
-        "faults={} emergency_stops={} states_sent={} send_failures={} exit",
+        "faults={} emergency_stops={} emergency_stop_clears={} rejected_clears={} states_sent={} "
+        "send_failures={} exit",
         c.crc_errors, c.sequence_errors, c.duplicates, c.rejected_commands, c.rejected_controls,
         c.ignored_commands, c.accepted_commands, c.watchdog_trips, c.faults, c.emergency_stops,
-        c.states_sent, c.send_failures);
+        c.emergency_stop_clears, c.rejected_clears, c.states_sent, c.send_failures);
     if (!status_json.empty()) {
       nlohmann::json j = {{"crc_errors", c.crc_errors},
                           {"sequence_errors", c.sequence_errors},
@@ -127,6 +128,8 @@ int main(int argc, char** argv) {
                           {"watchdog_trips", c.watchdog_trips},
                           {"faults", c.faults},
                           {"emergency_stops", c.emergency_stops},
+                          {"emergency_stop_clears", c.emergency_stop_clears},
+                          {"rejected_clears", c.rejected_clears},
                           {"states_sent", c.states_sent}};
       for (int k = 0; k < bridge.joints(); ++k)
         j["positions_rad"].push_back(bridge.drive(k).position());

@@ -87,10 +87,46 @@ void Bridge::handleFrame(const can_frame& f, int64_t now) {
     bus::decode(f, &m);
     emergencyStop("emergency stop frame from node " + std::to_string(m.source) + ", reason " +
                   std::to_string(m.reason));
+  } else if (id == bus::kClearEmergencyStopId) {
+    handleClearEmergencyStop(f);
   } else if (id == bus::kDriveControlId) {
     handleControl(f);
   } else if (id >= bus::kJointCommandBaseId && id < bus::kJointCommandBaseId + bus::kJoints) {
     handleCommand(f, now);
+  }
+}
+
+// The latch opens only for an intact frame carrying the key: unlike a stop (acted on even when
+// corrupt), a release must be exactly what the operator sent. The alive counter is not judged
+// (the operator tool is a one-shot sender), but a repeat of the same frame is ignored.
+void Bridge::handleClearEmergencyStop(const can_frame& f) {
+  const bus::E2eStatus s = clear_check_.check(bus::kClearEmergencyStopId, f.data);
+  bus::ClearEmergencyStopMsg m;
+  if (s == bus::E2eStatus::kBadCrc || !bus::decode(f, &m) || m.key != bus::kClearEmergencyStopKey) {
+    ++counters_.rejected_clears;
+    log("emergency stop clear rejected: " +
+        std::string(s == bus::E2eStatus::kBadCrc ? "bad CRC" : "wrong key or length"));
+    return;
+  }
+  if (s == bus::E2eStatus::kRepeated) {
+    ++counters_.duplicates;
+    return;
+  }
+  bool cleared = false;
+  for (int j = 0; j < joints(); ++j) {
+    Joint& jt = joints_[j];
+    if (jt.state != DriveState::kEmergencyStop) continue;
+    jt.drive.resumeTracking();
+    jt.drive.brake();  // release the brake into holding at rest
+    jt.failures = 0;
+    setState(j, DriveState::kDisabled,
+             "emergency stop cleared by node " + std::to_string(m.source) + ", reason " +
+                 std::to_string(m.reason));
+    cleared = true;
+  }
+  if (cleared) {
+    ++counters_.emergency_stop_clears;
+    publishStates();  // report the release at once
   }
 }
 
@@ -135,7 +171,8 @@ void Bridge::handleControl(const can_frame& f) {
         }
         break;
       case bus::DriveRequest::kFaultReset:
-        if (jt.state == DriveState::kFault || jt.state == DriveState::kEmergencyStop) {
+        // A fault only: a latched emergency stop waits for ClearEmergencyStop.
+        if (jt.state == DriveState::kFault) {
           jt.drive.resumeTracking();
           jt.drive.brake();  // release the brake into holding at rest
           jt.failures = 0;

@@ -22,6 +22,15 @@ std::vector<MessageSpec> buildSpecs() {
                 counterSignal(),
                 {"Source", 16, 8, false, 1, 0, 0, 255, ""},
                 {"Reason", 24, 8, false, 1, 0, 0, 255, ""}}});
+  m.push_back({"ClearEmergencyStop",
+               kClearEmergencyStopId,
+               8,
+               "Master",
+               {crcSignal(),
+                counterSignal(),
+                {"Source", 16, 8, false, 1, 0, 0, 255, ""},
+                {"Reason", 24, 8, false, 1, 0, 0, 255, ""},
+                {"Key", 32, 16, false, 1, 0, 0, 65535, ""}}});
   MessageSpec control{"DriveControl", kDriveControlId, 8, "Master", {crcSignal(), counterSignal()}};
   for (int j = 0; j < kJoints; ++j)
     control.signals.push_back(
@@ -193,6 +202,12 @@ bool encode(const EmergencyStopMsg& m, uint8_t counter, can_frame* f) {
                          {{{"Source", double(m.source)}, {"Reason", double(m.reason)}}}, f);
 }
 
+bool encode(const ClearEmergencyStopMsg& m, uint8_t counter, can_frame* f) {
+  return encodeFields<3>(
+      kClearEmergencyStopId, counter,
+      {{{"Source", double(m.source)}, {"Reason", double(m.reason)}, {"Key", double(m.key)}}}, f);
+}
+
 bool encode(const HeartbeatMsg& m, bool from_bridge, uint8_t counter, can_frame* f) {
   return encodeFields<2>(from_bridge ? kBridgeHeartbeatId : kMasterHeartbeatId, counter,
                          {{{"NodeState", double(m.state)}, {"Uptime", double(m.uptime_ms)}}}, f);
@@ -241,6 +256,14 @@ bool decode(const can_frame& f, EmergencyStopMsg* m) {
   if (!frameIs(f, kEmergencyStopId)) return false;
   m->source = f.data[2];
   m->reason = f.data[3];
+  return true;
+}
+
+bool decode(const can_frame& f, ClearEmergencyStopMsg* m) {
+  if (!frameIs(f, kClearEmergencyStopId)) return false;
+  m->source = uint8_t(field(f, kClearEmergencyStopId, "Source"));
+  m->reason = uint8_t(field(f, kClearEmergencyStopId, "Reason"));
+  m->key = uint16_t(field(f, kClearEmergencyStopId, "Key"));
   return true;
 }
 

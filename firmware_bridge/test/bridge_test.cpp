@@ -265,7 +265,32 @@ TEST_F(Fixture, EmergencyStopBrakesEveryDriveAtOnceAndLatches) {
   advance(50);
   EXPECT_EQ(bridge.state(0), DriveState::kEmergencyStop);
   EXPECT_EQ(bridge.drive(0).velocity(), 0.0);
+  // A fault reset does not release the latch; only the operator's ClearEmergencyStop does, and
+  // only intact and with its key.
   control(DriveRequest::kFaultReset);
+  control(DriveRequest::kEnable);
+  advance(50);
+  for (int j = 0; j < 7; ++j) EXPECT_EQ(bridge.state(j), DriveState::kEmergencyStop) << j;
+  bus::ClearEmergencyStopMsg wrong_key;
+  wrong_key.key = 0x1234;
+  ASSERT_TRUE(bus::encode(wrong_key, 0, &f));
+  bridge.handleFrame(f, now);
+  ASSERT_TRUE(bus::encode(bus::ClearEmergencyStopMsg{}, 1, &f));
+  f.data[3] ^= 1;  // corrupt
+  bridge.handleFrame(f, now);
+  EXPECT_EQ(bridge.counters().rejected_clears, 2u);
+  EXPECT_EQ(bridge.state(0), DriveState::kEmergencyStop);
+  bus::ClearEmergencyStopMsg clear;
+  clear.reason = 9;
+  ASSERT_TRUE(bus::encode(clear, 2, &f));
+  bridge.handleFrame(f, now);
+  EXPECT_EQ(bridge.counters().emergency_stop_clears, 1u);
+  for (int j = 0; j < 7; ++j) {
+    EXPECT_EQ(bridge.state(j), DriveState::kDisabled) << j;
+    EXPECT_EQ(lastState(j).state, DriveState::kDisabled) << j;  // reported at once
+  }
+  advance(50);
+  EXPECT_EQ(bridge.drive(0).velocity(), 0.0);
   control(DriveRequest::kEnable);
   EXPECT_EQ(bridge.state(0), DriveState::kEnabled);
 }

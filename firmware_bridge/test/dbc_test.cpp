@@ -129,7 +129,9 @@ TEST(Dbc, NumbersAreWrittenAsPlainDecimals) {
     for (int k = 1; k <= 4; ++k)
       EXPECT_TRUE(std::regex_match(std::string(m[k]), plain)) << line << ": \"" << m[k] << "\"";
   }
-  EXPECT_EQ(signals, 110);
+  size_t codec_signals = 0;
+  for (const bus::MessageSpec& spec : bus::messageSpecs()) codec_signals += spec.signals.size();
+  EXPECT_EQ(size_t(signals), codec_signals);
 }
 
 TEST(Dbc, ASecondIndependentReaderSeesTheCodecsLayout) {

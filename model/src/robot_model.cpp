@@ -3,8 +3,10 @@
 #include <yaml-cpp/yaml.h>
 
 #include <urdf_parser/urdf_parser.h>
+
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
 #include <fstream>
 #include <sstream>
 #include <stdexcept>
@@ -41,8 +43,13 @@ Eigen::VectorXd readVector(const YAML::Node& node, const std::string& key, int n
 
 }  // namespace
 
+std::filesystem::path RobotModel::robotsDir() {
+  const char* env = std::getenv("NGPMPC_ROBOTS_DIR");
+  return env && *env ? std::filesystem::path(env) : std::filesystem::path(NGPMPC_ROBOTS_DIR);
+}
+
 RobotModel RobotModel::panda() {
-  const std::filesystem::path dir = std::filesystem::path(NGPMPC_ROBOTS_DIR) / "panda";
+  const std::filesystem::path dir = robotsDir() / "panda";
   return load(dir / "panda.urdf", dir / "panda.yaml");
 }
 

@@ -98,8 +98,48 @@ int main(int argc, char** argv) {
   reach->add_flag("--no-guidance", no_guidance, "MPPI straight for the goal");
   reach->add_flag("--no-auto-recover", no_recover, "stay stopped after a fault");
   reach->add_option("--json", json_out, "write the result here");
+  CLI::App* clear = app.add_subcommand(
+      "clear-estop",
+      "release a latched emergency stop (the operator's act, once the cell is safe; a reach "
+      "never does it)");
+  std::string clear_bus, clear_reason;
+  int clear_code = 1;
+  double clear_timeout_s = 5;
+  clear->add_option("--bus", clear_bus, "socketcan:IFNAME or mock:NAME")->required();
+  clear->add_option("--reason", clear_reason, "why it is safe to release (logged)")->required();
+  clear->add_option("--reason-code", clear_code, "code sent on the bus and logged by the bridge")
+      ->check(CLI::Range(0, 255))
+      ->capture_default_str();
+  clear->add_option("--timeout-s", clear_timeout_s, "give up after this long")
+      ->check(CLI::Range(0.1, 600.0))
+      ->capture_default_str();
   CLI11_PARSE(app, argc, argv);
   spdlog::set_pattern("%Y-%m-%dT%H:%M:%S.%e %l ngpmpc-robot %v");
+  if (*clear) {
+    try {
+      if (clear_reason.find_first_not_of(" \t") == std::string::npos)
+        throw std::invalid_argument("--reason: must say why it is safe to release the stop");
+      auto bus = ngpmpc::bus::openTransport(clear_bus);
+      spdlog::warn("event=clear_estop_requested bus={} reason_code={} reason=\"{}\" user={}",
+                   bus->name(), clear_code, clear_reason,
+                   std::getenv("USER") ? std::getenv("USER") : "?");
+      const int latched = ngpmpc::robot::clearEmergencyStop(
+          *bus, ngpmpc::model::RobotModel::panda().limits(), uint8_t(clear_code), clear_timeout_s,
+          [](const std::string& line) { spdlog::info("{}", line); });
+      if (latched == 0)
+        spdlog::info("event=clear_estop_not_latched bus={}: no drive was in an emergency stop",
+                     bus->name());
+      else
+        spdlog::warn(
+            "event=clear_estop_done bus={} drives={} reason=\"{}\": drives are "
+            "disabled and holding; a reach enables them",
+            bus->name(), latched, clear_reason);
+      return 0;
+    } catch (const std::exception& e) {
+      std::fprintf(stderr, "ngpmpc-robot clear-estop: %s\n", e.what());
+      return 1;
+    }
+  }
   try {
     if (const int rc = run_reconstruct(); rc >= 0) return rc;
     if (const int rc = run_scan(); rc >= 0) return rc;

@@ -139,6 +139,16 @@ BusReachResult runBusReach(bus::CanTransport& bus, const model::RobotModel& mode
   // Plan while the drives still hold (planning can take longer than their watchdog).
   JointBusStates st;
   master.latest(&st);
+  // A latched emergency stop is released only by the operator (clear-estop), never by a reach.
+  const auto refuseIfLatched = [&](const JointBusStates& now_st) {
+    if (anyIn(now_st, DriveState::kEmergencyStop))
+      throw std::runtime_error(
+          "the drives on " + bus.name() +
+          " are in a latched emergency stop; once the cell is safe, release it with "
+          "`ngpmpc-robot clear-estop --bus " +
+          bus.name() + " --reason TEXT`");
+  };
+  refuseIfLatched(st);
   Eigen::VectorXd q = st.q, qd = st.qd;
   MppiOptions mppi = mppi_in;
   mppi.dt_s = 1.0 / o.rate_hz;
@@ -152,9 +162,8 @@ BusReachResult runBusReach(bus::CanTransport& bus, const model::RobotModel& mode
                  : "straight to the goal" + (reach.guideFailure().empty()
                                                  ? std::string()
                                                  : " (no guide: " + reach.guideFailure() + ")")));
-  // Starting a reach is the operator's act: faults and emergency stops are cleared here.
-  if (anyIn(st, DriveState::kFault) || anyIn(st, DriveState::kEmergencyStop))
-    master.sendRequest(DriveRequest::kFaultReset);
+  // Starting a reach is the operator's act: drive faults are reset here.
+  if (anyIn(st, DriveState::kFault)) master.sendRequest(DriveRequest::kFaultReset);
   master.sendRequest(DriveRequest::kEnable);
   int64_t last_enable = monotonicNs();
   if (!wait([&] {
@@ -163,8 +172,8 @@ BusReachResult runBusReach(bus::CanTransport& bus, const model::RobotModel& mode
           // the first one of a restarted master can be).
           JointBusStates now_st;
           master.latest(&now_st);
-          if (anyIn(now_st, DriveState::kFault) || anyIn(now_st, DriveState::kEmergencyStop))
-            master.sendRequest(DriveRequest::kFaultReset);
+          refuseIfLatched(now_st);
+          if (anyIn(now_st, DriveState::kFault)) master.sendRequest(DriveRequest::kFaultReset);
           master.sendRequest(DriveRequest::kEnable);
           last_enable = monotonicNs();
         }
@@ -299,6 +308,38 @@ BusReachResult runBusReach(bus::CanTransport& bus, const model::RobotModel& mode
   result.loop = loop.stats();
   result.bus = master.counters();
   return result;
+}
+
+int clearEmergencyStop(bus::CanTransport& bus, const model::JointLimits& limits, uint8_t reason,
+                       double timeout_s, const std::function<void(const std::string&)>& log) {
+  if (!(timeout_s > 0 && timeout_s <= 600))
+    throw std::invalid_argument("clear-estop: timeout_s must be in (0, 600]");
+  JointBusMaster master(bus, limits, {}, log);
+  master.start();
+  const int64_t deadline = monotonicNs() + int64_t(timeout_s * 1e9);
+  while (master.health(monotonicNs()) == BusHealth::kWaiting && monotonicNs() < deadline)
+    std::this_thread::sleep_for(std::chrono::milliseconds(2));
+  if (master.health(monotonicNs()) == BusHealth::kWaiting)
+    throw std::runtime_error("no state from every drive on " + bus.name() + " within " +
+                             std::to_string(timeout_s) + " s: is ngpmpc-bridge running?");
+  JointBusStates st;
+  master.latest(&st);
+  int latched = 0;
+  for (int j = 0; j < bus::kJoints; ++j) latched += st.state[j] == DriveState::kEmergencyStop;
+  if (latched == 0) return 0;
+  int64_t last_sent = 0;
+  while (monotonicNs() < deadline) {
+    master.latest(&st);
+    if (!anyIn(st, DriveState::kEmergencyStop)) return latched;
+    if (monotonicNs() - last_sent > 200'000'000) {
+      master.sendClearEmergencyStop(reason);
+      last_sent = monotonicNs();
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(2));
+  }
+  throw std::runtime_error("the drives on " + bus.name() + " still report an emergency stop " +
+                           std::to_string(timeout_s) +
+                           " s after the release was sent (is a stop still being sent?)");
 }
 
 }  // namespace ngpmpc::robot

@@ -215,6 +215,15 @@ bool JointBusMaster::sendEmergencyStop(uint8_t reason) {
   return send(f);
 }
 
+bool JointBusMaster::sendClearEmergencyStop(uint8_t reason) {
+  can_frame f;
+  bus::ClearEmergencyStopMsg m;
+  m.reason = reason;
+  if (!bus::encode(m, clear_counter_, &f)) return false;
+  clear_counter_ = uint8_t((clear_counter_ + 1) % bus::kCounterModulo);
+  return send(f);
+}
+
 bool JointBusMaster::sendHeartbeat(bus::NodeState state, uint32_t uptime_ms) {
   can_frame f;
   if (!bus::encode(bus::HeartbeatMsg{state, uptime_ms}, /*from_bridge=*/false, heartbeat_counter_,

@@ -63,13 +63,28 @@ int main(int argc, char** argv) {
   app.add_option("--max-image-height", max_height, "pixels")->capture_default_str();
   app.add_option("--max-message-bytes", c.max_message_bytes, "largest gRPC message")
       ->capture_default_str();
+  app.add_option("--max-scans", c.limits.max_scans, "scans the store holds at once")
+      ->capture_default_str();
+  app.add_option("--max-store-bytes", c.limits.max_store_bytes,
+                 "quota on the encoded frame bytes of all scans (0: none)")
+      ->capture_default_str();
+  app.add_option("--min-free-bytes", c.limits.min_free_bytes,
+                 "free space an upload must leave on the data disk (at most a twentieth of it)")
+      ->capture_default_str();
+  app.add_option("--max-queued-jobs", c.scheduler.max_queued_jobs, "jobs waiting at once")
+      ->check(CLI::Range(1, 100000))
+      ->capture_default_str();
   app.add_option("--tls-cert", c.tls_cert_file, "PEM certificate chain (enables TLS)");
   app.add_option("--tls-key", c.tls_key_file, "PEM private key");
   app.add_option("--tls-client-ca", c.tls_client_ca_file,
                  "PEM CA bundle: require and verify client certificates (mutual TLS)");
   app.add_option("--token-file", token_file,
                  "accepted bearer tokens, one per line (every call must carry one)");
-  app.add_flag("--reflection", c.reflection, "enable gRPC server reflection");
+  app.add_flag("--insecure", c.insecure,
+               "serve a non-loopback --listen address without TLS and a token (refused "
+               "otherwise; logs a warning)");
+  app.add_flag("--reflection", c.reflection,
+               "enable gRPC server reflection (behind the token, like every method)");
   app.add_option("--shutdown-grace", c.shutdown_grace_s,
                  "seconds running jobs get to finish on SIGTERM before they are queued again")
       ->check(CLI::Range(0.0, 86400.0))

@@ -18,6 +18,15 @@ namespace {
 
 [[noreturn]] void internal(const std::string& what) { throw ServiceError(Code::kInternal, what); }
 
+// A failed write or sync: RESOURCE_EXHAUSTED when the disk or the quota is full (the client may
+// retry once space is freed), INTERNAL otherwise.
+[[noreturn]] void storageFailure(const std::string& what, int err) {
+  const std::string message = what + ": " + std::strerror(err);
+  if (err == ENOSPC || err == EDQUOT)
+    throw ServiceError(Code::kResourceExhausted, message + " (the data directory's disk is full)");
+  internal(message);
+}
+
 std::atomic<uint64_t> g_temp_counter{0};
 
 }  // namespace
@@ -27,7 +36,7 @@ void writeAll(int fd, std::string_view bytes, const fs::path& path) {
   while (at < bytes.size()) {
     const ssize_t n = ::write(fd, bytes.data() + at, bytes.size() - at);
     if (n < 0 && errno == EINTR) continue;
-    if (n <= 0) internal("store: write " + path.string() + ": " + std::strerror(errno));
+    if (n <= 0) storageFailure("store: write " + path.string(), n < 0 ? errno : ENOSPC);
     at += size_t(n);
   }
 }
@@ -44,7 +53,7 @@ void syncDirectory(const fs::path& dir) {
   const int rc = ::fsync(fd);
   const int err = errno;
   ::close(fd);
-  if (rc != 0) internal("store: fsync " + dir.string() + ": " + std::strerror(err));
+  if (rc != 0) storageFailure("store: fsync " + dir.string(), err);
 }
 
 void writeFileDurably(const fs::path& path, std::string_view bytes) {
@@ -52,10 +61,10 @@ void writeFileDurably(const fs::path& path, std::string_view bytes) {
       path.parent_path() / (".tmp-" + std::to_string(::getpid()) + "-" +
                             std::to_string(g_temp_counter++) + "-" + path.filename().string());
   const int fd = ::open(temp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-  if (fd < 0) internal("store: create " + temp.string() + ": " + std::strerror(errno));
+  if (fd < 0) storageFailure("store: create " + temp.string(), errno);
   try {
     writeAll(fd, bytes, temp);
-    if (::fsync(fd) != 0) internal("store: fsync " + temp.string() + ": " + std::strerror(errno));
+    if (::fsync(fd) != 0) storageFailure("store: fsync " + temp.string(), errno);
   } catch (...) {
     ::close(fd);
     ::unlink(temp.c_str());

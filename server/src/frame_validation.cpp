@@ -138,6 +138,9 @@ std::string FrameLimits::validate() const {
     return "max_image_width must be in [8, 65535]";
   if (max_image_height < 8 || max_image_height > 65535)
     return "max_image_height must be in [8, 65535]";
+  if (max_scans < 1) return "max_scans must be >= 1";
+  if (max_store_bytes != 0 && max_store_bytes < max_frame_bytes)
+    return "max_store_bytes must be 0 (no quota) or >= max_frame_bytes";
   return "";
 }
 

@@ -15,6 +15,9 @@ using Clock = std::chrono::steady_clock;
 namespace {
 
 struct Cancelled {};
+
+// Queued or running (a job whose end state could not be saved stays in memory, ended).
+bool active(pb::JobState s) { return s == pb::JOB_QUEUED || s == pb::JOB_RUNNING; }
 struct Interrupted {};
 
 [[noreturn]] void invalid(const std::string& m) { throw ServiceError(Code::kInvalidArgument, m); }
@@ -141,6 +144,11 @@ pb::Job JobScheduler::submit(const std::string& scan_id, const pb::JobOptions& o
   resolved_options.set_iterations(uint32_t(resolved.trainer.iterations));
 
   std::lock_guard lock(mutex_);
+  if (int(queue_.size()) >= options_.max_queued_jobs)
+    throw ServiceError(Code::kResourceExhausted,
+                       "jobs: " + std::to_string(queue_.size()) + " are queued, the limit is " +
+                           std::to_string(options_.max_queued_jobs) +
+                           " (max_queued_jobs); start this one when the queue is shorter");
   pb::Job job = store_.createJob(scan_id, resolved_options);
   auto live = std::make_shared<Live>();
   live->job = job;
@@ -207,8 +215,20 @@ pb::Job JobScheduler::cancel(const std::string& job_id) {
 bool JobScheduler::hasActiveJob(const std::string& scan_id) const {
   std::lock_guard lock(mutex_);
   for (const auto& [id, live] : live_)
-    if (live->job.scan_id() == scan_id) return true;
+    if (live->job.scan_id() == scan_id && active(live->job.state())) return true;
   return false;
+}
+
+void JobScheduler::deleteScan(const std::string& scan_id) {
+  store_.getScan(scan_id, false);  // NOT_FOUND first
+  // Under the scheduler's lock, which submit holds while it records a job: the check and the
+  // delete are one step against any start of the same scan.
+  std::lock_guard lock(mutex_);
+  for (const auto& [id, live] : live_)
+    if (live->job.scan_id() == scan_id && active(live->job.state()))
+      throw ServiceError(Code::kFailedPrecondition, "scan_id: " + scan_id + " has job " + id +
+                                                        " queued or running; cancel it first");
+  store_.deleteScan(scan_id);
 }
 
 uint64_t JobScheduler::version() const {
@@ -238,7 +258,11 @@ void JobScheduler::workerLoop() {
       queue_.pop_front();
       changed();
     }
-    run(id);
+    try {
+      run(id);
+    } catch (const std::exception& e) {  // run() handles its own failures; this is the backstop
+      spdlog::error("event=worker_error job={} reason=\"{}\"", id, e.what());
+    }
   }
 }
 
@@ -259,26 +283,37 @@ void JobScheduler::run(const std::string& job_id) {
     job = live->job;
     changed();
   }
-  store_.saveJob(job);  // RUNNING is durable before any work: a crash now is seen at restart
   spdlog::info("event=job_started job={} scan={} attempt={}", job_id, job.scan_id(),
                job.attempts());
   const fs::path result = store_.jobResultDir(job_id);
   const fs::path partial = result.parent_path() / "partial";
+  // Ends the job. A storage error while saving the end state leaves the job in memory with
+  // that reason (FAILED), so that the server stays up and a client sees why.
   const auto finish = [&](pb::JobState state, const std::string& error) {
     std::lock_guard lock(mutex_);
     live->job.set_state(state);
     live->job.set_stage(state == pb::JOB_QUEUED ? pb::STAGE_WAITING : pb::STAGE_DONE);
     live->job.set_error(error);
     live->job.set_eta_s(state == pb::JOB_SUCCEEDED ? 0 : -1);
-    store_.saveJob(live->job);
-    if (state != pb::JOB_QUEUED) live_.erase(job_id);
+    try {
+      store_.saveJob(live->job);
+      if (state != pb::JOB_QUEUED) live_.erase(job_id);
+    } catch (const std::exception& e) {
+      live->job.set_state(pb::JOB_FAILED);
+      live->job.set_stage(pb::STAGE_DONE);
+      live->job.set_error(error.empty() ? std::string("storage: ") + e.what()
+                                        : error + "; then storage: " + e.what());
+      spdlog::error("event=job_state_not_saved job={} reason=\"{}\"", job_id, e.what());
+    }
     changed();
   };
   try {
+    store_.saveJob(job);  // RUNNING is durable before any work: a crash now is seen at restart
     const recon::ReconstructOptions options = resolve(job.options());
     std::error_code ec;
     fs::remove_all(result.parent_path(), ec);
     fs::create_directories(partial);
+    syncDirectory(result.parent_path().parent_path());  // jobs/<id> is durable in jobs/
     const fs::path dataset = store_.writeDataset(job.scan_id());
     const int total = options.trainer.iterations;
     const recon::StepCallback on_step = [&](const recon::TrainingStats& s) {
@@ -309,6 +344,8 @@ void JobScheduler::run(const std::string& job_id) {
       changed();
     }
     const nlohmann::json report = recon::reconstruct(dataset, options, partial, on_step);
+    if (live->cancel) throw Cancelled{};  // a cancel during the extraction: no results
+    FrameStore::writeResultManifest(partial);
     syncTree(partial);
     fs::rename(partial, result);
     syncDirectory(result.parent_path());
@@ -335,14 +372,12 @@ void JobScheduler::run(const std::string& job_id) {
     finish(pb::JOB_CANCELLED, "cancelled by a client while running");
     spdlog::info("event=job_cancelled job={} while=running", job_id);
   } catch (const Interrupted&) {
-    std::lock_guard lock(mutex_);
-    live->job.set_attempts(live->job.attempts() - 1);  // a clean stop does not use up an attempt
-    live->job.set_state(pb::JOB_QUEUED);
-    live->job.set_stage(pb::STAGE_WAITING);
-    live->job.set_iteration(0);
-    live->job.set_error("interrupted by a server shutdown; runs again at the next start");
-    store_.saveJob(live->job);
-    changed();
+    {
+      std::lock_guard lock(mutex_);
+      live->job.set_attempts(live->job.attempts() - 1);  // a clean stop uses up no attempt
+      live->job.set_iteration(0);
+    }
+    finish(pb::JOB_QUEUED, "interrupted by a server shutdown; runs again at the next start");
     spdlog::info("event=job_interrupted job={} reason=shutdown", job_id);
   } catch (const std::exception& e) {
     finish(pb::JOB_FAILED, e.what());

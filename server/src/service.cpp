@@ -1,15 +1,17 @@
 #include "ngpmpc/server/service.h"
 
-#include <grpcpp/ext/proto_server_reflection_plugin.h>
+#include <arpa/inet.h>
 #include <grpcpp/health_check_service_interface.h>
-#include <grpcpp/impl/server_builder_option.h>
-#include <grpcpp/impl/server_builder_plugin.h>
+#include <openssl/crypto.h>
+#include <openssl/sha.h>
 
 #include <spdlog/spdlog.h>
+#include <array>
 #include <bit>
 #include <fstream>
 
 #include "ngpmpc/common/dense_grid.h"
+#include "ngpmpc/server/reflection_service.h"
 
 namespace ngpmpc::server {
 
@@ -25,17 +27,11 @@ grpc::Status toStatus(const ServiceError& e) {
   return grpc::Status(grpc::StatusCode(int(e.code())), e.what());
 }
 
-std::string readFile(const fs::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw ServiceError(Code::kInternal, "result: cannot read " + path.filename().string());
-  return std::string(std::istreambuf_iterator<char>(in), {});
-}
-
-bool constantTimeEqual(std::string_view a, std::string_view b) {
-  if (a.size() != b.size()) return false;
-  unsigned char diff = 0;
-  for (size_t i = 0; i < a.size(); ++i) diff |= static_cast<unsigned char>(a[i] ^ b[i]);
-  return diff == 0;
+using Digest = std::array<unsigned char, SHA256_DIGEST_LENGTH>;
+Digest sha256(std::string_view text) {
+  Digest d{};
+  SHA256(reinterpret_cast<const unsigned char*>(text.data()), text.size(), d.data());
+  return d;
 }
 
 std::string peerOf(const grpc::ServerContext& context) { return context.peer(); }
@@ -67,11 +63,27 @@ grpc::Status checkBearerToken(const grpc::ServerContext& context,
   if (value.substr(0, kPrefix.size()) != kPrefix)
     return grpc::Status(grpc::StatusCode::UNAUTHENTICATED,
                         "authorization: not a bearer token (expected \"Bearer <token>\")");
-  const std::string_view token = value.substr(kPrefix.size());
+  // Fixed-length digests compared in full against every token: the time depends on neither
+  // the sent token's length nor on where (or whether) it matches.
+  const Digest sent = sha256(value.substr(kPrefix.size()));
   bool ok = false;
-  for (const std::string& t : tokens) ok |= constantTimeEqual(token, t);
+  for (const std::string& t : tokens) {
+    const Digest accepted = sha256(t);
+    ok |= CRYPTO_memcmp(sent.data(), accepted.data(), sent.size()) == 0;
+  }
   if (!ok) return grpc::Status(grpc::StatusCode::UNAUTHENTICATED, "authorization: token refused");
   return grpc::Status::OK;
+}
+
+bool isLoopbackAddress(const std::string& listen) {
+  if (listen.rfind("unix:", 0) == 0 || listen.rfind("unix-abstract:", 0) == 0) return true;
+  const size_t colon = listen.rfind(':');
+  std::string host = colon == std::string::npos ? listen : listen.substr(0, colon);
+  if (host.size() >= 2 && host.front() == '[' && host.back() == ']')
+    host = host.substr(1, host.size() - 2);
+  if (host == "localhost" || host == "::1") return true;
+  in_addr v4{};
+  return inet_pton(AF_INET, host.c_str(), &v4) == 1 && (ntohl(v4.s_addr) >> 24) == 127;
 }
 
 std::string ServerConfig::validate() const {
@@ -87,6 +99,13 @@ std::string ServerConfig::validate() const {
   for (const std::string& t : tokens)
     if (t.size() < 16) return "tokens: each token must be at least 16 characters";
   if (!(shutdown_grace_s >= 0)) return "shutdown_grace_s: must be >= 0";
+  if (!isLoopbackAddress(listen) && (tls_cert_file.empty() || tokens.empty()) && !insecure)
+    return "listen: " + listen + " is reachable from other machines, so it needs TLS " +
+           "(--tls-cert, --tls-key) and a token (--token-file); " +
+           (tls_cert_file.empty() && tokens.empty() ? "neither is"
+            : tls_cert_file.empty()                 ? "TLS is not"
+                                                    : "no token is") +
+           " set (pass --insecure to serve it without them anyway)";
   return "";
 }
 
@@ -119,12 +138,7 @@ class ReconstructionServer::Service final : public pb::Reconstruction::Service {
   grpc::Status DeleteScan(grpc::ServerContext* c, const pb::DeleteScanRequest* r,
                           pb::DeleteScanResponse*) override {
     return handle(c, "DeleteScan", [&] {
-      store_.getScan(r->scan_id(), false);  // NOT_FOUND first
-      if (scheduler_.hasActiveJob(r->scan_id()))
-        throw ServiceError(
-            Code::kFailedPrecondition,
-            "scan_id: " + r->scan_id() + " has a queued or running job; cancel it first");
-      store_.deleteScan(r->scan_id());
+      scheduler_.deleteScan(r->scan_id());
       spdlog::info("event=scan_deleted scan={}", r->scan_id());
     });
   }
@@ -250,7 +264,9 @@ class ReconstructionServer::Service final : public pb::Reconstruction::Service {
                        grpc::ServerWriter<pb::EsdfChunk>* writer) override {
     return handle(c, "GetEsdf", [&] {
       const uint32_t chunk = chunkBytes(r->chunk_bytes());
-      const DenseGrid grid = readDenseGrid(resultFile(r->job_id(), "esdf.esdf"));
+      checkSucceeded(r->job_id());
+      store_.readResult(r->job_id(), "esdf.esdf");  // DATA_LOSS unless as written
+      const DenseGrid grid = readDenseGrid(store_.jobResultDir(r->job_id()) / "esdf.esdf");
       const GridSpec& g = grid.spec();
       const std::string_view all(reinterpret_cast<const char*>(grid.values().data()),
                                  grid.values().size() * sizeof(float));
@@ -316,19 +332,19 @@ class ReconstructionServer::Service final : public pb::Reconstruction::Service {
     }
   }
 
-  fs::path resultFile(const std::string& job_id, const char* name) {
+  void checkSucceeded(const std::string& job_id) {
     const pb::Job job = scheduler_.get(job_id);
     if (job.state() != pb::JOB_SUCCEEDED)
       throw ServiceError(Code::kFailedPrecondition, "job_id: " + job_id + " is " +
                                                         pb::JobState_Name(job.state()) +
                                                         "; results exist once it has SUCCEEDED");
-    return store_.jobResultDir(job_id) / name;
   }
 
   void sendFile(grpc::ServerContext* c, const pb::GetResultRequest& r, const char* name,
                 grpc::ServerWriter<pb::FileChunk>* writer) {
     const uint32_t chunk = chunkBytes(r.chunk_bytes());
-    const std::string bytes = readFile(resultFile(r.job_id(), name));
+    checkSucceeded(r.job_id());
+    const std::string bytes = store_.readResult(r.job_id(), name);
     for (size_t at = 0; at < bytes.size() || at == 0; at += chunk) {
       pb::FileChunk part;
       if (at == 0) {
@@ -348,18 +364,6 @@ class ReconstructionServer::Service final : public pb::Reconstruction::Service {
 };
 
 namespace {
-
-// Linking gRPC's reflection library registers its plugin for every server; without --reflection
-// this option takes it out of the builder's plugins again.
-class WithoutReflection final : public grpc::ServerBuilderOption {
- public:
-  void UpdateArguments(grpc::ChannelArguments*) override {}
-  void UpdatePlugins(std::vector<std::unique_ptr<grpc::ServerBuilderPlugin>>* plugins) override {
-    std::erase_if(*plugins, [](const std::unique_ptr<grpc::ServerBuilderPlugin>& p) {
-      return p->name().find("reflection") != std::string::npos;
-    });
-  }
-};
 
 std::string readPem(const std::string& path, const char* what) {
   std::ifstream in(path);
@@ -396,11 +400,22 @@ ReconstructionServer::ReconstructionServer(const ServerConfig& config) : config_
     credentials = grpc::InsecureServerCredentials();
   }
   grpc::EnableDefaultHealthCheckService(true);
-  if (config_.reflection) grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   grpc::ServerBuilder builder;
-  if (!config_.reflection) builder.SetOption(std::make_unique<WithoutReflection>());
   builder.AddListeningPort(config_.listen, credentials, &port_);
   builder.RegisterService(service_.get());
+  if (config_.reflection) {
+    reflection_ = std::make_unique<ReflectionService>(
+        std::vector<std::string>{kServiceName, "grpc.health.v1.Health",
+                                 "grpc.reflection.v1alpha.ServerReflection"},
+        [tokens = config_.tokens](const grpc::ServerContext& c) {
+          grpc::Status status = checkBearerToken(c, tokens);
+          if (!status.ok())
+            spdlog::warn("event=auth_refused method=ServerReflectionInfo peer={} reason=\"{}\"",
+                         c.peer(), status.error_message());
+          return status;
+        });
+    builder.RegisterService(reflection_.get());
+  }
   builder.SetMaxReceiveMessageSize(config_.max_message_bytes);
   builder.SetMaxSendMessageSize(config_.max_message_bytes);
   server_ = builder.BuildAndStart();
@@ -410,6 +425,15 @@ ReconstructionServer::ReconstructionServer(const ServerConfig& config) : config_
   spdlog::info("event=listening address={} port={} tls={} mutual_tls={} tokens={} reflection={}",
                config_.listen, port_, !config_.tls_cert_file.empty(),
                !config_.tls_client_ca_file.empty(), config_.tokens.size(), config_.reflection);
+  if (!isLoopbackAddress(config_.listen) &&
+      (config_.tls_cert_file.empty() || config_.tokens.empty()))
+    spdlog::warn(
+        "event=insecure_listen address={} tls={} tokens={} reason=\"--insecure: other machines "
+        "can reach this server{}{}\"",
+        config_.listen, !config_.tls_cert_file.empty(), config_.tokens.size(),
+        config_.tls_cert_file.empty() ? " in plaintext" : "",
+        config_.tokens.empty() ? " without a token (anyone may list, download and delete scans)"
+                               : "");
 }
 
 ReconstructionServer::~ReconstructionServer() { shutdown(); }

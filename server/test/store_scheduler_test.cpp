@@ -9,8 +9,14 @@
 #include <regex>
 #include <thread>
 
+#include <sqlite3.h>
+#include <sys/mount.h>
+#include <cerrno>
+#include <cstring>
+
 #include "ngpmpc/server/frame_store.h"
 #include "ngpmpc/server/job_scheduler.h"
+#include "ngpmpc/server/service.h"
 
 namespace ngpmpc::server {
 namespace {
@@ -183,6 +189,204 @@ TEST_F(StoreTest, DurableWriteReplacesTheWholeFileAndLeavesNoTemporary) {
   EXPECT_EQ(codeOf([&] { writeFileDurably(dir_ / "missing" / "x", "y"); }), Code::kInternal);
 }
 
+// The store's own limits: a quota on its bytes and a cap on its scans are RESOURCE_EXHAUSTED
+// naming the limit, and what was stored before stays.
+TEST_F(StoreTest, QuotaAndScanCapAreResourceExhaustedAndKeepWhatIsStored) {
+  const std::string probe = frame("scan-0000000000000000", 0).second;
+  FrameLimits limits;
+  limits.max_frame_bytes = 4096;
+  limits.max_scan_bytes = 1 << 20;
+  limits.max_store_bytes = 2 * probe.size() + probe.size() / 2;  // room for two frames
+  limits.max_scans = 2;
+  FrameStore store(dir_, limits);
+  const std::string scan_id = store.createScan(scanRequest()).scan_id();
+  for (uint32_t i = 0; i < 2; ++i) {
+    const auto [h, bytes] = frame(scan_id, i);
+    store.putFrame(h, bytes);
+  }
+  const auto [h, bytes] = frame(scan_id, 2);
+  try {
+    store.putFrame(h, bytes);
+    ADD_FAILURE() << "a frame over the quota was stored";
+  } catch (const ServiceError& e) {
+    EXPECT_EQ(e.code(), Code::kResourceExhausted);
+    EXPECT_NE(std::string(e.what()).find("max_store_bytes"), std::string::npos) << e.what();
+  }
+  EXPECT_EQ(store.getScan(scan_id, true).frames_size(), 2);
+  EXPECT_EQ(store.storedBytes(), frame(scan_id, 0).second.size() + frame(scan_id, 1).second.size());
+  store.createScan(scanRequest());
+  try {
+    store.createScan(scanRequest());
+    ADD_FAILURE() << "a third scan was created";
+  } catch (const ServiceError& e) {
+    EXPECT_EQ(e.code(), Code::kResourceExhausted);
+    EXPECT_NE(std::string(e.what()).find("max_scans"), std::string::npos) << e.what();
+  }
+  store.deleteScan(scan_id);  // frees its bytes: the next frame fits again
+  EXPECT_EQ(store.storedBytes(), 0u);
+}
+
+// A real full disk (a 4 MiB tmpfs; skipped where mounting is not allowed): uploads are refused
+// with RESOURCE_EXHAUSTED before the disk runs out, none acknowledged is lost, and when something
+// else fills the disk to the last byte, DeleteScan still commits and frees the space.
+TEST_F(StoreTest, AFullDiskRefusesUploadsAndDeleteScanStillFreesIt) {
+  const fs::path mnt = dir_ / "disk";
+  fs::create_directories(mnt);
+  if (::mount("ngpmpc-test", mnt.c_str(), "tmpfs", 0, "size=4m") != 0)
+    GTEST_SKIP() << "cannot mount a tmpfs here: " << std::strerror(errno);
+  struct Unmount {
+    fs::path p;
+    ~Unmount() { ::umount2(p.c_str(), MNT_DETACH); }
+  } unmount{mnt};
+  const fs::path data = mnt / "data";
+  std::vector<std::pair<std::string, uint32_t>> acknowledged;
+  std::string first, second;
+  {
+    FrameStore store(data, limits_);
+    first = store.createScan(scanRequest()).scan_id();
+    second = store.createScan(scanRequest()).scan_id();
+    // Frames of noise (incompressible) until the store refuses one.
+    Code refused = Code::kOk;
+    std::string message;
+    for (uint32_t i = 0; i < 400 && refused == Code::kOk; ++i) {
+      cv::Mat image(48, 64, CV_8UC3);
+      cv::randu(image, cv::Scalar::all(0), cv::Scalar::all(255));
+      std::vector<uchar> png;
+      cv::imencode(".png", image, png);
+      auto [h, bytes] = frame(i % 2 ? second : first, i / 2);
+      bytes.assign(png.begin(), png.end());
+      h.set_size_bytes(bytes.size());
+      try {
+        store.putFrame(h, bytes);
+        acknowledged.emplace_back(h.scan_id(), h.frame_index());
+      } catch (const ServiceError& e) {
+        refused = e.code();
+        message = e.what();
+      }
+    }
+    ASSERT_EQ(refused, Code::kResourceExhausted) << message;
+    EXPECT_NE(message.find("min_free_bytes"), std::string::npos) << message;
+    EXPECT_GT(acknowledged.size(), 10u);
+    // Another program takes the rest of the disk.
+    {
+      std::ofstream filler(mnt / "filler", std::ios::binary);
+      const std::string block(64 << 10, 'x');
+      while (filler.write(block.data(), block.size())) {
+      }
+    }
+    {
+      std::ofstream filler(mnt / "filler", std::ios::binary | std::ios::app);
+      while (filler.put('x')) {
+      }
+    }
+    auto [h, bytes] = frame(first, 999);
+    EXPECT_EQ(codeOf([&] { store.putFrame(h, bytes); }), Code::kResourceExhausted);
+    EXPECT_EQ(codeOf([&] { store.createScan(scanRequest()); }), Code::kResourceExhausted);
+    // The delete commits on the full disk and frees the scan's frames.
+    const uint64_t free_before = store.freeBytes();
+    ASSERT_EQ(codeOf([&] { store.deleteScan(first); }), Code::kOk);
+    EXPECT_GT(store.freeBytes(), free_before + 10 * 1024);
+    EXPECT_EQ(codeOf([&] { store.getScan(first, false); }), Code::kNotFound);
+  }
+  fs::remove(mnt / "filler");
+  FrameStore store(data, limits_);  // and the other scan's acknowledged frames are all there
+  const pb::Scan scan = store.getScan(second, true);
+  size_t expected = 0;
+  for (const auto& [id, index] : acknowledged) expected += id == second;
+  EXPECT_EQ(size_t(scan.frames_size()), expected);
+  EXPECT_TRUE(fs::exists(data / "reserve"));
+}
+
+// Folders without their database, or a database that is not a store's: the server refuses to
+// start and deletes nothing.
+TEST_F(StoreTest, AMissingOrForeignDatabaseIsRefusedAndNothingIsTouched) {
+  std::string scan_id;
+  {
+    FrameStore store(dir_, limits_);
+    scan_id = store.createScan(scanRequest()).scan_id();
+    const auto [h, bytes] = frame(scan_id, 0);
+    store.putFrame(h, bytes);
+  }
+  const fs::path frame_file = dir_ / "scans" / scan_id / "frames" / "000000.png";
+  ASSERT_TRUE(fs::exists(frame_file));
+  fs::rename(dir_ / "meta.sqlite", dir_ / "meta.sqlite.moved");
+  fs::remove(dir_ / "meta.sqlite-wal");
+  fs::remove(dir_ / "meta.sqlite-shm");
+  try {
+    FrameStore store(dir_, limits_);
+    ADD_FAILURE() << "opened without its database";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("no meta.sqlite"), std::string::npos) << e.what();
+  }
+  EXPECT_TRUE(fs::exists(frame_file));
+  EXPECT_FALSE(fs::exists(dir_ / "meta.sqlite"));
+  // Another application's database in its place.
+  {
+    sqlite3* db = nullptr;
+    ASSERT_EQ(sqlite3_open((dir_ / "meta.sqlite").c_str(), &db), SQLITE_OK);
+    sqlite3_exec(db, "CREATE TABLE notes(text TEXT); INSERT INTO notes VALUES('mine');", nullptr,
+                 nullptr, nullptr);
+    sqlite3_close(db);
+  }
+  try {
+    FrameStore store(dir_, limits_);
+    ADD_FAILURE() << "opened a foreign database";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("not this server's metadata database"), std::string::npos)
+        << e.what();
+  }
+  EXPECT_TRUE(fs::exists(frame_file));
+  fs::remove(dir_ / "meta.sqlite");
+  fs::rename(dir_ / "meta.sqlite.moved", dir_ / "meta.sqlite");
+  FrameStore store(dir_, limits_);
+  EXPECT_EQ(store.getScan(scan_id, true).frames_size(), 1);
+}
+
+// Results are checked against the manifest written with them: an altered or truncated file is
+// DATA_LOSS when served, and a SUCCEEDED job whose files are gone is FAILED at the next open.
+TEST_F(StoreTest, DamagedResultsAreDataLossNeverASilentlyShortFile) {
+  const fs::path result = dir_ / "jobs" / "job-00000000000000aa" / "result";
+  {
+    FrameStore store(dir_, limits_);
+    fs::create_directories(result);
+    for (const char* name : {"mesh.ply", "esdf.esdf", "esdf.vdb", "report.json"})
+      std::ofstream(result / name) << "contents of " << name;
+    FrameStore::writeResultManifest(result);
+    EXPECT_EQ(store.readResult("job-00000000000000aa", "mesh.ply"), "contents of mesh.ply");
+    std::ofstream(result / "mesh.ply") << "contents of mesh.plx";  // same size, other bytes
+    EXPECT_EQ(codeOf([&] { store.readResult("job-00000000000000aa", "mesh.ply"); }),
+              Code::kDataLoss);
+    fs::resize_file(result / "esdf.esdf", 4);
+    try {
+      store.readResult("job-00000000000000aa", "esdf.esdf");
+      ADD_FAILURE() << "a truncated result was served";
+    } catch (const ServiceError& e) {
+      EXPECT_EQ(e.code(), Code::kDataLoss);
+      EXPECT_NE(std::string(e.what()).find("is 4 bytes"), std::string::npos) << e.what();
+    }
+  }
+}
+
+TEST(ServerConfig, AnOpenListenAddressNeedsTlsAndATokenUnlessInsecure) {
+  for (const char* a : {"127.0.0.1:50051", "127.1.2.3:0", "localhost:1", "[::1]:9", "unix:/x"})
+    EXPECT_TRUE(isLoopbackAddress(a)) << a;
+  for (const char* a : {"0.0.0.0:50051", "[::]:50051", "192.168.1.5:1", ":50051", "robot:1"})
+    EXPECT_FALSE(isLoopbackAddress(a)) << a;
+  ServerConfig c;
+  c.data_dir = "/tmp/x";
+  EXPECT_EQ(c.validate(), "");
+  c.listen = "0.0.0.0:50051";
+  EXPECT_NE(c.validate().find("neither is set"), std::string::npos) << c.validate();
+  c.tokens = {"a-token-of-sixteen-chars"};
+  EXPECT_NE(c.validate().find("TLS is not set"), std::string::npos) << c.validate();
+  c.insecure = true;
+  EXPECT_EQ(c.validate(), "");
+  c.insecure = false;
+  c.tls_cert_file = "cert.pem";
+  c.tls_key_file = "key.pem";
+  EXPECT_EQ(c.validate(), "");
+}
+
 class SchedulerTest : public StoreTest {
  protected:
   std::string scanWithFrames(FrameStore& store, uint32_t n) {
@@ -332,6 +536,45 @@ TEST_F(SchedulerTest, AJobInterruptedByShutdownIsQueuedAgainForTheNextStart) {
   FrameStore store(dir_, limits_);
   EXPECT_EQ(store.recovery().jobs, 1);
   EXPECT_EQ(store.getJob(job_id).state(), pb::JOB_QUEUED);
+}
+
+// DeleteScan against StartReconstruction on the same scan, from two threads at once: never both
+// succeed (a job of a deleted scan, or a deleted scan under a job).
+TEST_F(SchedulerTest, DeleteScanAndStartReconstructionNeverBothSucceed) {
+  FrameStore store(dir_, limits_);
+  JobScheduler scheduler(store, {});
+  pb::JobOptions slow = smallJob();
+  slow.set_iterations(100000);
+  const pb::Job busy = scheduler.submit(scanWithFrames(store, 2), slow);  // holds the worker
+  int both = 0, deleted = 0, started = 0;
+  for (int trial = 0; trial < 200; ++trial) {
+    const std::string scan_id = scanWithFrames(store, 2);
+    std::atomic<int> ready{0};
+    Code delete_code = Code::kOk, start_code = Code::kOk;
+    std::string job_id;
+    std::thread del([&] {
+      for (++ready; ready < 2;) {
+      }
+      delete_code = codeOf([&] { scheduler.deleteScan(scan_id); });
+    });
+    std::thread start([&] {
+      for (++ready; ready < 2;) {
+      }
+      start_code = codeOf([&] { job_id = scheduler.submit(scan_id, smallJob()).job_id(); });
+    });
+    del.join();
+    start.join();
+    both += delete_code == Code::kOk && start_code == Code::kOk;
+    deleted += delete_code == Code::kOk;
+    started += start_code == Code::kOk;
+    if (start_code == Code::kOk) {
+      EXPECT_EQ(store.getScan(scan_id, false).scan_id(), scan_id);
+      scheduler.cancel(job_id);
+    }
+  }
+  EXPECT_EQ(both, 0);
+  EXPECT_EQ(deleted + started, 200);
+  scheduler.cancel(busy.job_id());
 }
 
 }  // namespace

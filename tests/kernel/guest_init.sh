@@ -4,6 +4,7 @@
 /bin/busybox --install -s /bin
 export PATH=/bin:/sbin:/usr/bin:/usr/sbin
 export LD_LIBRARY_PATH=/ngpmpc/lib
+export NGPMPC_ROBOTS_DIR=/ngpmpc/robots
 mount -t proc proc /proc
 mount -t sysfs sysfs /sys
 mount -t devtmpfs devtmpfs /dev

@@ -75,9 +75,10 @@ if [ ! -f "$image" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$key" ]; then
   copy_with_libs "$guest_test" "$root/ngpmpc/kernel_guest_test"
   copy_with_libs "$bridge" "$root/ngpmpc/ngpmpc-bridge"
   cp "$root/ngpmpc/lib/ld-linux-x86-64.so.2" "$root/lib64/ld-linux-x86-64.so.2"
-  # The bundled robot (the bridge reads the Panda's limits from it), where the build expects it.
-  mkdir -p "$root$source/model"
-  cp -r "$source/model/robots" "$root$source/model/"
+  # The bundled robot (the bridge reads the Panda's limits from it) at a fixed guest path, named
+  # by NGPMPC_ROBOTS_DIR in /init: the host's checkout may be anywhere, /tmp included (which the
+  # guest covers with a tmpfs).
+  cp -r "$source/model/robots" "$root/ngpmpc/robots"
   (cd "$root" && find . | cpio -o -H newc --quiet | gzip -1) > "$image.tmp"
   mv "$image.tmp" "$image"
   echo "$key" > "$stamp"

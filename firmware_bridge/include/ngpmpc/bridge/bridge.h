@@ -51,6 +51,8 @@ struct BridgeCounters {
   uint64_t rejected_controls = 0;  ///< drive control frames outside the alive-counter window
   uint64_t accepted_commands = 0;
   uint64_t watchdog_trips = 0, faults = 0, emergency_stops = 0;
+  uint64_t emergency_stop_clears = 0;  ///< accepted ClearEmergencyStop frames
+  uint64_t rejected_clears = 0;        ///< ClearEmergencyStop with a bad CRC or key
   uint64_t states_sent = 0, send_failures = 0;
 };
 
@@ -86,6 +88,7 @@ class Bridge {
   };
   void handleCommand(const can_frame& f, int64_t now);
   void handleControl(const can_frame& f);
+  void handleClearEmergencyStop(const can_frame& f);
   void emergencyStop(const std::string& why);
   void fail(int j, const std::string& why);
   void setState(int j, bus::DriveState s, const std::string& why);
@@ -99,7 +102,7 @@ class Bridge {
   BridgeOptions options_;
   std::function<void(const std::string&)> log_;
   std::vector<Joint> joints_;
-  bus::E2eChecker control_check_;
+  bus::E2eChecker control_check_, clear_check_;
   BridgeCounters counters_;
   int64_t start_ns_ = -1, last_cycle_ns_ = -1, next_state_ns_ = 0, next_heartbeat_ns_ = 0;
   uint8_t state_counter_[bus::kJoints] = {};

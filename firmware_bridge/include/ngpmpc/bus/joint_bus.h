@@ -6,6 +6,7 @@
 //
 // Frames (lower identifier = higher priority on the bus):
 //   0x010 EmergencyStop      any node -> all     on demand (latched in every drive)
+//   0x011 ClearEmergencyStop operator -> all     on demand (the only way out of the latch)
 //   0x050 DriveControl       master -> drives    on demand (enable / disable / fault reset)
 //   0x101..0x107 JointCommand_<j>  master -> drive j   at the control rate (50 Hz)
 //   0x181..0x187 JointState_<j>    drive j -> master   at the state rate (200 Hz)
@@ -25,6 +26,10 @@ namespace ngpmpc::bus {
 
 constexpr int kJoints = 7;
 constexpr uint32_t kEmergencyStopId = 0x010;
+constexpr uint32_t kClearEmergencyStopId = 0x011;
+/// The Key a ClearEmergencyStop frame must carry: a stray or corrupted frame of another
+/// message at this identifier does not clear a latched stop.
+constexpr uint16_t kClearEmergencyStopKey = 0xC1EA;
 constexpr uint32_t kDriveControlId = 0x050;
 constexpr uint32_t kJointCommandBaseId = 0x101;  ///< + joint index 0..6
 constexpr uint32_t kJointStateBaseId = 0x181;    ///< + joint index 0..6
@@ -90,6 +95,13 @@ struct EmergencyStopMsg {
   uint8_t source = 0;  ///< node that sent it (1 master, 2 bridge, 3 operator tool)
   uint8_t reason = 0;  ///< free code, logged
 };
+/// An operator's explicit release of a latched emergency stop (ngpmpc-robot clear-estop): the
+/// drives go from EmergencyStop to Disabled, holding at rest; a FaultReset never does this.
+struct ClearEmergencyStopMsg {
+  uint8_t source = 3;  ///< node that sent it (3 operator tool)
+  uint8_t reason = 0;  ///< free code, logged by the bridge
+  uint16_t key = kClearEmergencyStopKey;
+};
 struct HeartbeatMsg {
   NodeState state = NodeState::kStarting;
   uint32_t uptime_ms = 0;
@@ -104,6 +116,7 @@ bool encode(const JointCommandMsg& m, uint8_t counter, can_frame* f);
 bool encode(const JointStateMsg& m, uint8_t counter, can_frame* f);
 bool encode(const DriveControlMsg& m, uint8_t counter, can_frame* f);
 bool encode(const EmergencyStopMsg& m, uint8_t counter, can_frame* f);
+bool encode(const ClearEmergencyStopMsg& m, uint8_t counter, can_frame* f);
 bool encode(const HeartbeatMsg& m, bool from_bridge, uint8_t counter, can_frame* f);
 bool encode(const DiagnosticsMsg& m, uint8_t counter, can_frame* f);
 
@@ -113,6 +126,7 @@ bool decode(const can_frame& f, JointCommandMsg* m);
 bool decode(const can_frame& f, JointStateMsg* m);
 bool decode(const can_frame& f, DriveControlMsg* m);
 bool decode(const can_frame& f, EmergencyStopMsg* m);
+bool decode(const can_frame& f, ClearEmergencyStopMsg* m);
 bool decode(const can_frame& f, HeartbeatMsg* m);
 bool decode(const can_frame& f, DiagnosticsMsg* m);
 

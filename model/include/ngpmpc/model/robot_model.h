@@ -30,8 +30,11 @@ class RobotModel {
   /// file and the field on any problem (missing link, non-serial chain, bad sphere, limits of the
   /// wrong length, non-positive limits).
   static RobotModel load(const std::filesystem::path& urdf, const std::filesystem::path& config);
-  /// The bundled Franka Panda (robot_client/robots/panda).
+  /// The bundled Franka Panda (robotsDir()/panda).
   static RobotModel panda();
+  /// Where the bundled robots are: $NGPMPC_ROBOTS_DIR when set (an installed copy, a test
+  /// guest), else model/robots of the source tree the binary was built from.
+  static std::filesystem::path robotsDir();
 
   int dof() const { return int(joints_.size()); }
   const JointLimits& limits() const { return limits_; }

@@ -64,4 +64,12 @@ BusReachResult runBusReach(bus::CanTransport& bus, const model::RobotModel& mode
                            const std::atomic<bool>& stop,
                            const std::function<void(const BusReachEvent&)>& on_event = {});
 
+/// `ngpmpc-robot clear-estop`: releases a latched emergency stop, the operator's explicit act
+/// (a reach never does it). Waits for every drive's state, sends ClearEmergencyStop (again every
+/// 200 ms) until no drive reports EmergencyStop, and returns the number of drives that were
+/// latched (0: none was, nothing sent). Throws when the drives do not answer or stay latched
+/// within `timeout_s`.
+int clearEmergencyStop(bus::CanTransport& bus, const model::JointLimits& limits, uint8_t reason,
+                       double timeout_s, const std::function<void(const std::string&)>& log = {});
+
 }  // namespace ngpmpc::robot

@@ -78,6 +78,8 @@ class JointBusMaster {
   bool sendCommand(const Eigen::VectorXd& q_rad, const Eigen::VectorXd& qd_rad_s);
   bool sendRequest(bus::DriveRequest request);  ///< to every drive
   bool sendEmergencyStop(uint8_t reason);
+  /// The operator's release of a latched emergency stop (source 3, the operator tool).
+  bool sendClearEmergencyStop(uint8_t reason);
   bool sendHeartbeat(bus::NodeState state, uint32_t uptime_ms);
 
   JointBusMasterCounters counters() const;
@@ -99,7 +101,7 @@ class JointBusMaster {
   std::atomic<bool> running_{false};
   std::thread thread_;
   std::array<uint8_t, bus::kJoints> command_counter_{};
-  uint8_t control_counter_ = 0, estop_counter_ = 0, heartbeat_counter_ = 0;
+  uint8_t control_counter_ = 0, estop_counter_ = 0, clear_counter_ = 0, heartbeat_counter_ = 0;
 };
 
 }  // namespace ngpmpc::robot

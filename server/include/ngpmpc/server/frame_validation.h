@@ -31,6 +31,7 @@ enum class Code : int {
   kAborted = 10,
   kInternal = 13,
   kUnavailable = 14,
+  kDataLoss = 15,
   kUnauthenticated = 16,
 };
 
@@ -52,6 +53,13 @@ struct FrameLimits {
   uint32_t max_image_width = 8192;       ///< pixels
   uint32_t max_image_height = 8192;      ///< pixels
   uint32_t max_frame_index = 999999;     ///< indices run 0..this
+  uint32_t max_scans = 1000;             ///< scans the store holds at once
+  /// Encoded frame bytes the whole store holds (0: no quota; the free-space floor still holds).
+  uint64_t max_store_bytes = 0;
+  /// Free space an upload must leave on the data directory's file system, so that the metadata
+  /// always has room and DeleteScan can always free space. The floor used is the smaller of this
+  /// and a twentieth of the file system (a small disk keeps most of its room for frames).
+  uint64_t min_free_bytes = 256ull << 20;
   /// Empty when sane, else the field and the limit.
   std::string validate() const;
 };

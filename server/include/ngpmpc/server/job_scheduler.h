@@ -24,6 +24,7 @@ struct SchedulerOptions {
   int max_attempts = 2;                ///< runs of one job (a crash during a run costs one)
   recon::ReconstructOptions defaults;  ///< what a job's zero fields mean
   uint64_t max_esdf_values = 64ull << 20;  ///< dense grid size a job may ask for
+  int max_queued_jobs = 64;                ///< jobs waiting at once (more: RESOURCE_EXHAUSTED)
 };
 
 class JobScheduler {
@@ -43,6 +44,9 @@ class JobScheduler {
   pb::Job cancel(const std::string& job_id);
   /// True while a job of the scan is queued or running.
   bool hasActiveJob(const std::string& scan_id) const;
+  /// Deletes the scan from the store unless a job of it is queued or running
+  /// (FAILED_PRECONDITION); atomic with submit, so a delete and a start never both succeed.
+  void deleteScan(const std::string& scan_id);
 
   /// A counter that grows with every change of any job; waitForChange blocks until it exceeds
   /// `seen` or `until` passes, and returns it.

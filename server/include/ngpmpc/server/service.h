@@ -25,14 +25,21 @@ struct ServerConfig {
   std::string tls_cert_file, tls_key_file, tls_client_ca_file;
   /// Accepted bearer tokens; empty: no token check.
   std::vector<std::string> tokens;
-  bool reflection = false;
+  /// Serve a non-loopback address without TLS and a token (refused at start otherwise).
+  bool insecure = false;
+  bool reflection = false;       ///< grpc.reflection.v1alpha, behind the token like every method
   double shutdown_grace_s = 30;  ///< running jobs get this long to finish on SIGTERM
   std::string validate() const;
 };
 
-/// "authorization: Bearer <token>" checked in constant time against the accepted tokens.
+/// "authorization: Bearer <token>": the SHA-256 digest of the sent token compared in constant
+/// time with the digest of every accepted token (neither the token's length nor which token
+/// matched shows in the time taken).
 grpc::Status checkBearerToken(const grpc::ServerContext& context,
                               const std::vector<std::string>& tokens);
+
+/// True for an address only this machine can reach: 127.0.0.0/8, ::1, localhost, unix sockets.
+bool isLoopbackAddress(const std::string& listen);
 
 class ReconstructionServer {
  public:
@@ -53,6 +60,7 @@ class ReconstructionServer {
   std::unique_ptr<FrameStore> store_;
   std::unique_ptr<JobScheduler> scheduler_;
   std::unique_ptr<Service> service_;
+  std::unique_ptr<grpc::Service> reflection_;
   std::unique_ptr<grpc::Server> server_;
   int port_ = 0;
   bool shut_down_ = false;

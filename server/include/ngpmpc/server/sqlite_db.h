@@ -1,7 +1,7 @@
 #pragma once
 // The metadata database's thin C++ layer over SQLite: a prepared statement, a statement run, a
-// transaction. Every failure throws ServiceError(kInternal) with SQLite's message, so a caller
-// never continues past a failed write.
+// transaction. Every failure throws ServiceError with SQLite's message, so a caller never
+// continues past a failed write: RESOURCE_EXHAUSTED when the disk is full, INTERNAL otherwise.
 
 #include <sqlite3.h>
 
@@ -13,14 +13,16 @@
 
 namespace ngpmpc::server {
 
-[[noreturn]] void sqliteFailure(const std::string& what);
+/// Throws the failure of the last call on `db`: RESOURCE_EXHAUSTED for SQLITE_FULL (the disk is
+/// full), INTERNAL for everything else.
+[[noreturn]] void sqliteFailure(sqlite3* db, const std::string& what);
 
 // One prepared statement; binds by position from 1, steps, resets on destruction.
 class Stmt {
  public:
   Stmt(sqlite3* db, const char* sql) : db_(db) {
     if (sqlite3_prepare_v2(db, sql, -1, &s_, nullptr) != SQLITE_OK)
-      sqliteFailure(std::string("metadata: prepare failed: ") + sqlite3_errmsg(db));
+      sqliteFailure(db, std::string("metadata: prepare failed: ") + sqlite3_errmsg(db));
   }
   ~Stmt() { sqlite3_finalize(s_); }
   Stmt(const Stmt&) = delete;
@@ -42,7 +44,7 @@ class Stmt {
     const int rc = sqlite3_step(s_);
     if (rc == SQLITE_ROW) return true;
     if (rc == SQLITE_DONE) return false;
-    sqliteFailure(std::string("metadata: ") + sqlite3_errmsg(db_));
+    sqliteFailure(db_, std::string("metadata: ") + sqlite3_errmsg(db_));
   }
   void run() { step(); }
   int64_t integer(int col) const { return sqlite3_column_int64(s_, col); }
@@ -58,13 +60,13 @@ class Stmt {
  private:
   void check(int rc) {
     if (rc != SQLITE_OK)
-      sqliteFailure(std::string("metadata: bind failed: ") + sqlite3_errmsg(db_));
+      sqliteFailure(db_, std::string("metadata: bind failed: ") + sqlite3_errmsg(db_));
   }
   sqlite3* db_;
   sqlite3_stmt* s_ = nullptr;
 };
 
-/// Runs `sql` (no results); throws ServiceError(kInternal) with SQLite's message.
+/// Runs `sql` (no results); throws as sqliteFailure does.
 void exec(sqlite3* db, const char* sql);
 
 // BEGIN IMMEDIATE .. COMMIT, rolled back when the scope is left by an exception.
