@@ -13,6 +13,10 @@ option(NGPMPC_SANITIZE "Build with -fsanitize=address,undefined" OFF)
 option(NGPMPC_NATIVE "Tune for this machine's CPU (-march=native)" ON)
 option(NGPMPC_BUILD_TESTS "Build the test suite" ON)
 option(NGPMPC_BUILD_BENCH "Build the benchmark programs" ON)
+# Test builds only (the power-cut harness's guest server): NGPMPC_FAULT_SKIP_FILE_FSYNC=1 in the
+# environment then skips the fsync of each durably written file, to show that the power-cut
+# test detects a missing fsync. Never on in a build that is shipped.
+option(NGPMPC_FAULT_INJECTION "Compile in the storage fault switches of the power-cut test" OFF)
 
 list(APPEND CMAKE_MODULE_PATH "/usr/lib/x86_64-linux-gnu/cmake/OpenVDB")
 

@@ -5,7 +5,7 @@ BUILD ?= build
 ASAN_BUILD ?= build-asan
 JOBS ?= $(shell nproc)
 
-.PHONY: deps build demo test test-sanitize bench format clean
+.PHONY: deps build demo test test-sanitize power-cut bench format clean
 
 deps:
 	bash deploy/install-deps.sh
@@ -28,6 +28,14 @@ test-sanitize: deps
 	cd $(ASAN_BUILD) && ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 \
 	  UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
 	  ctest --output-on-failure -j $(JOBS) --timeout 1800
+
+# Power loss under QEMU: 20 cuts mid-upload, 0 acknowledged frames lost (about 10 minutes); then
+# the same with one fsync removed, which must lose frames (docs/BENCHMARKS.md).
+CUTS ?= 20
+power-cut: build
+	tests/kernel/run_power_cut.sh $(BUILD)/power-cut $(CURDIR) $(BUILD)/tests/power_cut_client $(CUTS)
+	! tests/kernel/run_power_cut.sh $(BUILD)/power-cut $(CURDIR) $(BUILD)/tests/power_cut_client \
+	  $(CUTS) --skip-file-fsync
 
 bench: build
 	$(BUILD)/bench/gt_esdf_bench

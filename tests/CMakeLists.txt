@@ -38,6 +38,23 @@ if(NOT NGPMPC_SANITIZE)
   add_dependencies(kernel_guest_test ngpmpc-bridge)
 endif()
 
+# The power-cut test (tests/kernel/run_power_cut.sh): ngpmpc-server in a QEMU guest on a virtio
+# disk, killed mid-upload 20 times. About 10 minutes, so not part of the default suite: `make
+# power-cut` runs it, and -DNGPMPC_POWER_CUT_TEST=ON registers it with ctest (label powercut).
+add_executable(power_cut_client kernel/power_cut_client.cpp)
+target_link_libraries(power_cut_client PRIVATE ngpmpc_recon_client ngpmpc_common opencv_core
+                                               opencv_imgcodecs)
+ngpmpc_target_defaults(power_cut_client)
+option(NGPMPC_POWER_CUT_TEST "Register the power-cut test with ctest" OFF)
+if(NGPMPC_POWER_CUT_TEST)
+  add_test(NAME PowerCut.AcknowledgedFramesSurviveTwentyCuts
+           COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/kernel/run_power_cut.sh
+                   ${PROJECT_BINARY_DIR}/power-cut ${PROJECT_SOURCE_DIR}
+                   $<TARGET_FILE:power_cut_client> 20)
+  set_tests_properties(PowerCut.AcknowledgedFramesSurviveTwentyCuts PROPERTIES
+    LABELS powercut TIMEOUT 3600 RUN_SERIAL TRUE SKIP_RETURN_CODE 77)
+endif()
+
 # The reconstruction server over gRPC on loopback, ngpmpc-server as a separate process.
 ngpmpc_add_test(NAME service_test LABELS service SERIAL
   SOURCES service_test.cpp

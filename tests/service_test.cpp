@@ -893,6 +893,41 @@ TEST_F(ServiceTest, AnOpenListenAddressNeedsTlsAndATokenOrInsecure) {
   EXPECT_EQ(insecure->wait(20), 0);
 }
 
+// Streaming calls are capped (--max-streams) and an upload that sends nothing is closed after
+// --stream-idle-s; the slot is then free again.
+TEST_F(ServiceTest, StreamsAreCappedAndAnIdleUploadIsClosed) {
+  Server server(freshDataDir("streams"), {"--max-streams", "1", "--stream-idle-s", "1"});
+  ReconstructionClient(optionsFor(server)).waitUntilServing(10);
+  auto stub = rpb::Reconstruction::NewStub(
+      grpc::CreateChannel(server.target(), grpc::InsecureChannelCredentials()));
+  const auto mesh_status = [&] {
+    grpc::ClientContext c;
+    c.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+    rpb::GetResultRequest r;
+    r.set_job_id("job-0000000000000000");
+    auto reader = stub->GetMesh(&c, r);
+    rpb::FileChunk chunk;
+    while (reader->Read(&chunk)) {
+    }
+    return reader->Finish();
+  };
+  grpc::ClientContext idle_context;
+  idle_context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(30));
+  auto idle = stub->UploadFrames(&idle_context);  // holds the only slot, sends nothing
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  const grpc::Status refused = mesh_status();
+  EXPECT_EQ(refused.error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED) << refused.error_message();
+  EXPECT_NE(refused.error_message().find("max_streams"), std::string::npos);
+  const auto t0 = std::chrono::steady_clock::now();
+  rpb::FrameAck ack;
+  EXPECT_FALSE(idle->Read(&ack));  // closed by the server, not by the 30 s deadline
+  EXPECT_FALSE(idle->Finish().ok());
+  EXPECT_LT(std::chrono::steady_clock::now() - t0, std::chrono::seconds(10));
+  EXPECT_NE(server.log().find("event=stream_idle_closed"), std::string::npos) << server.log();
+  std::this_thread::sleep_for(std::chrono::milliseconds(200));
+  EXPECT_EQ(mesh_status().error_code(), grpc::StatusCode::NOT_FOUND);  // the slot is free again
+}
+
 // Settings from a config file: a frames-per-scan limit of 2 refuses the third frame, names the
 // limit, and keeps the two stored.
 TEST_F(ServiceTest, ConfigFileLimits) {

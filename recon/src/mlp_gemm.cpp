@@ -2,6 +2,11 @@
 
 #include <cstring>
 
+// The 64-byte vectors below never cross a call boundary that another translation unit sees (the
+// helpers are internal and inlined), so GCC's note that passing them changed ABI without AVX-512
+// (a generic -DNGPMPC_NATIVE=OFF build) does not apply.
+#pragma GCC diagnostic ignored "-Wpsabi"
+
 namespace ngpmpc::recon::gemm {
 namespace {
 

@@ -71,6 +71,14 @@ int main(int argc, char** argv) {
   app.add_option("--min-free-bytes", c.limits.min_free_bytes,
                  "free space an upload must leave on the data disk (at most a twentieth of it)")
       ->capture_default_str();
+  app.add_option("--max-streams", c.max_streams,
+                 "streaming calls (uploads, watches, downloads) served at once")
+      ->check(CLI::Range(1, 10000))
+      ->capture_default_str();
+  app.add_option("--stream-idle-s", c.stream_idle_s,
+                 "an upload stream that sends nothing this long is closed")
+      ->check(CLI::Range(1.0, 86400.0))
+      ->capture_default_str();
   app.add_option("--max-queued-jobs", c.scheduler.max_queued_jobs, "jobs waiting at once")
       ->check(CLI::Range(1, 100000))
       ->capture_default_str();

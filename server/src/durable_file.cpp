@@ -5,6 +5,7 @@
 
 #include <atomic>
 #include <cerrno>
+#include <cstdlib>
 #include <cstring>
 #include <fstream>
 
@@ -64,7 +65,11 @@ void writeFileDurably(const fs::path& path, std::string_view bytes) {
   if (fd < 0) storageFailure("store: create " + temp.string(), errno);
   try {
     writeAll(fd, bytes, temp);
-    if (::fsync(fd) != 0) storageFailure("store: fsync " + temp.string(), errno);
+#ifdef NGPMPC_FAULT_INJECTION
+    static const bool skip_fsync = std::getenv("NGPMPC_FAULT_SKIP_FILE_FSYNC") != nullptr;
+    if (!skip_fsync)
+#endif
+      if (::fsync(fd) != 0) storageFailure("store: fsync " + temp.string(), errno);
   } catch (...) {
     ::close(fd);
     ::unlink(temp.c_str());

@@ -246,11 +246,14 @@ void FrameStore::recover() {
   }
   std::vector<std::pair<std::string, uint32_t>> missing;
   {
-    Stmt s(db_, "SELECT scan_id, idx, encoding FROM frames");
+    // A file of another size than its row (a write the disk lost) is as good as missing.
+    Stmt s(db_, "SELECT scan_id, idx, encoding, size FROM frames");
     while (s.step()) {
       const uint32_t idx = uint32_t(s.integer(1));
-      if (!fs::exists(framePath(s.text(0), idx, pb::ImageEncoding(s.integer(2)))))
-        missing.emplace_back(s.text(0), idx);
+      std::error_code ec;
+      const uintmax_t size =
+          fs::file_size(framePath(s.text(0), idx, pb::ImageEncoding(s.integer(2))), ec);
+      if (ec || size != uintmax_t(s.integer(3))) missing.emplace_back(s.text(0), idx);
       ++recovery_.frames;
     }
   }
@@ -275,8 +278,9 @@ void FrameStore::recover() {
       }
   }
   for (const auto& [scan, idx] : missing) {
-    spdlog::error("store: frame {} of {} lost its file; dropped so that it is sent again", idx,
-                  scan);
+    spdlog::error(
+        "store: frame {} of {} lost its file or its size; dropped so that it is sent again", idx,
+        scan);
     Stmt(db_, "DELETE FROM frames WHERE scan_id = ? AND idx = ?").bind(1, scan).bind(2, idx).run();
     ++recovery_.missing_frames;
   }

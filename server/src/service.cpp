@@ -7,7 +7,12 @@
 
 #include <spdlog/spdlog.h>
 #include <array>
+#include <atomic>
 #include <bit>
+#include <condition_variable>
+#include <map>
+#include <optional>
+#include <thread>
 #include <fstream>
 
 #include "ngpmpc/common/dense_grid.h"
@@ -99,6 +104,9 @@ std::string ServerConfig::validate() const {
   for (const std::string& t : tokens)
     if (t.size() < 16) return "tokens: each token must be at least 16 characters";
   if (!(shutdown_grace_s >= 0)) return "shutdown_grace_s: must be >= 0";
+  if (max_streams < 1 || max_streams > 10000) return "max_streams: must be in [1, 10000]";
+  if (!(stream_idle_s >= 1 && stream_idle_s <= 86400))
+    return "stream_idle_s: must be in [1, 86400]";
   if (!isLoopbackAddress(listen) && (tls_cert_file.empty() || tokens.empty()) && !insecure)
     return "listen: " + listen + " is reachable from other machines, so it needs TLS " +
            "(--tls-cert, --tls-key) and a token (--token-file); " +
@@ -112,7 +120,15 @@ std::string ServerConfig::validate() const {
 class ReconstructionServer::Service final : public pb::Reconstruction::Service {
  public:
   Service(FrameStore& store, JobScheduler& scheduler, const ServerConfig& config)
-      : store_(store), scheduler_(scheduler), config_(config) {}
+      : store_(store), scheduler_(scheduler), config_(config), reaper_([this] { reapIdle(); }) {}
+  ~Service() override {
+    {
+      std::lock_guard lock(idle_mutex_);
+      stop_reaper_ = true;
+    }
+    idle_cv_.notify_all();
+    reaper_.join();
+  }
 
   grpc::Status CreateScan(grpc::ServerContext* c, const pb::CreateScanRequest* r,
                           pb::Scan* out) override {
@@ -152,7 +168,8 @@ class ReconstructionServer::Service final : public pb::Reconstruction::Service {
       std::string bytes;
       int stored = 0, repeated = 0;
       std::string scan_id;
-      while (stream->Read(&part)) {
+      IdleWatch idle(*this, c);
+      while (idle.read(stream, &part)) {
         if (part.has_header()) {
           if (header)
             throw ServiceError(Code::kInvalidArgument,
@@ -191,6 +208,12 @@ class ReconstructionServer::Service final : public pb::Reconstruction::Service {
           if (!stream->Write(ack)) break;  // the client went away; what is stored stays
         }
       }
+      if (idle.expired())
+        throw ServiceError(Code::kDeadlineExceeded,
+                           "upload: nothing received for " +
+                               std::to_string(int(config_.stream_idle_s)) +
+                               " s (stream_idle_s); the stream was closed, what was "
+                               "acknowledged is stored");
       if (header)
         throw ServiceError(Code::kInvalidArgument,
                            "data: the stream ended inside frame " +
@@ -303,6 +326,73 @@ class ReconstructionServer::Service final : public pb::Reconstruction::Service {
   }
 
  private:
+  // An upload stream's last activity, watched by the reaper thread, which cancels the call once
+  // it has been idle for stream_idle_s.
+  class IdleWatch {
+   public:
+    IdleWatch(Service& service, grpc::ServerContext* context) : s_(service), c_(context) {
+      std::lock_guard lock(s_.idle_mutex_);
+      s_.watched_[c_] = {Clock::now(), false};
+    }
+    ~IdleWatch() {
+      std::lock_guard lock(s_.idle_mutex_);
+      s_.watched_.erase(c_);
+    }
+    template <typename Stream, typename Message>
+    bool read(Stream* stream, Message* m) {
+      const bool ok = stream->Read(m);
+      std::lock_guard lock(s_.idle_mutex_);
+      s_.watched_[c_].last = Clock::now();
+      return ok && !s_.watched_[c_].expired;
+    }
+    bool expired() const {
+      std::lock_guard lock(s_.idle_mutex_);
+      return s_.watched_.at(c_).expired;
+    }
+
+   private:
+    Service& s_;
+    grpc::ServerContext* c_;
+  };
+  struct Activity {
+    Clock::time_point last;
+    bool expired = false;
+  };
+
+  void reapIdle() {
+    const auto idle = std::chrono::duration_cast<Clock::duration>(
+        std::chrono::duration<double>(config_.stream_idle_s));
+    std::unique_lock lock(idle_mutex_);
+    while (!stop_reaper_) {
+      idle_cv_.wait_for(lock, std::chrono::milliseconds(250));
+      for (auto& [context, activity] : watched_)
+        if (!activity.expired && Clock::now() - activity.last > idle) {
+          activity.expired = true;
+          spdlog::warn("event=stream_idle_closed peer={} idle_s={}", context->peer(),
+                       config_.stream_idle_s);
+          context->TryCancel();
+        }
+    }
+  }
+
+  // One of max_streams slots for a streaming call, held for the call's life.
+  class StreamSlot {
+   public:
+    explicit StreamSlot(Service& s) : s_(s) {
+      if (s_.streams_.fetch_add(1) >= s_.config_.max_streams) {
+        s_.streams_.fetch_sub(1);
+        throw ServiceError(Code::kResourceExhausted,
+                           "streams: " + std::to_string(s_.config_.max_streams) +
+                               " streaming calls are open, the limit (max_streams); retry "
+                               "when one has ended");
+      }
+    }
+    ~StreamSlot() { s_.streams_.fetch_sub(1); }
+
+   private:
+    Service& s_;
+  };
+
   template <typename F>
   grpc::Status handle(grpc::ServerContext* c, const char* method, F&& body) {
     if (grpc::Status auth = checkBearerToken(*c, config_.tokens); !auth.ok()) {
@@ -311,11 +401,15 @@ class ReconstructionServer::Service final : public pb::Reconstruction::Service {
       return auth;
     }
     const std::string_view m(method);
+    const bool streaming = m == "UploadFrames" || m == "WatchJob" || m == "GetEsdf" ||
+                           m == "GetEsdfVdb" || m == "GetMesh";
     if (scheduler_.stopping() && (m == "CreateScan" || m == "UploadFrames" ||
                                   m == "StartReconstruction" || m == "DeleteScan"))
       return grpc::Status(grpc::StatusCode::UNAVAILABLE,
                           "server: shutting down; it takes no new work (retry after restart)");
     try {
+      std::optional<StreamSlot> slot;
+      if (streaming) slot.emplace(*this);
       body();
       return grpc::Status::OK;
     } catch (const ServiceError& e) {
@@ -361,6 +455,12 @@ class ReconstructionServer::Service final : public pb::Reconstruction::Service {
   FrameStore& store_;
   JobScheduler& scheduler_;
   const ServerConfig& config_;
+  std::atomic<int> streams_{0};
+  mutable std::mutex idle_mutex_;
+  std::condition_variable idle_cv_;
+  std::map<grpc::ServerContext*, Activity> watched_;
+  bool stop_reaper_ = false;
+  std::thread reaper_;  ///< last: starts once everything above exists
 };
 
 namespace {
@@ -416,6 +516,11 @@ ReconstructionServer::ReconstructionServer(const ServerConfig& config) : config_
         });
     builder.RegisterService(reflection_.get());
   }
+  // Threads for the streams, the unary calls beside them and gRPC's own; past this, gRPC
+  // itself answers RESOURCE_EXHAUSTED.
+  grpc::ResourceQuota quota("ngpmpc-server");
+  quota.SetMaxThreads(config_.max_streams + 32);
+  builder.SetResourceQuota(quota);
   builder.SetMaxReceiveMessageSize(config_.max_message_bytes);
   builder.SetMaxSendMessageSize(config_.max_message_bytes);
   server_ = builder.BuildAndStart();

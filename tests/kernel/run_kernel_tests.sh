@@ -13,76 +13,29 @@ work=$1 source=$2
 here=$(cd "$(dirname "$0")" && pwd)
 timeout_s=${NGPMPC_KERNEL_TIMEOUT_S:-900}
 
-# What the guest needs from the host: without it the test is skipped (exit 77), with the reason.
-skip() {
-  echo "kernel tests: SKIPPED: $1: run deploy/install-deps.sh" >&2
-  exit 77
-}
-qemu=$(command -v qemu-system-x86_64 || true)
-[ -n "$qemu" ] || skip "qemu-system-x86_64 is missing (package qemu-system-x86)"
-kernel=$(ls /boot/vmlinuz-* 2>/dev/null | sort -V | tail -1 || true)
-[ -n "$kernel" ] || skip "no /boot/vmlinuz-* (package linux-image-amd64)"
-kver=${kernel#/boot/vmlinuz-}
-[ -d "/lib/modules/$kver" ] || skip "/lib/modules/$kver is missing (package linux-image-amd64)"
-[ -x /bin/busybox ] || skip "/bin/busybox is missing (package busybox-static)"
-for tool in modprobe cpio gzip /usr/sbin/ip; do
-  command -v "$tool" > /dev/null || skip "$tool is missing (packages kmod, cpio, iproute2)"
-done
-
-mkdir -p "$work"
-echo "kernel tests: building the guest binaries (generic x86-64) in $work/build"
-cmake -S "$source" -B "$work/build" -G Ninja -DCMAKE_BUILD_TYPE=Release -DNGPMPC_NATIVE=OFF \
-  -DNGPMPC_BUILD_BENCH=OFF > "$work/cmake.log" 2>&1 || { cat "$work/cmake.log" >&2; exit 1; }
-cmake --build "$work/build" -j "$(nproc)" --target kernel_guest_test ngpmpc-bridge \
-  > "$work/build.log" 2>&1 || { tail -50 "$work/build.log" >&2; exit 1; }
+source "$here/guest_lib.sh"
+find_guest_kernel
+build_guest_binaries kernel_guest_test ngpmpc-bridge
 guest_test=$work/build/tests/kernel_guest_test
 bridge=$work/build/firmware_bridge/ngpmpc-bridge
 image=$work/initramfs.cpio.gz
 stamp=$work/initramfs.stamp
-key=$( (sha256sum "$guest_test" "$bridge" "$here/guest_init.sh" "$0" /usr/sbin/ip \
-        "$source"/model/robots/*/*; echo "$kver") | sha256sum | cut -d' ' -f1)
+key=$( (sha256sum "$guest_test" "$bridge" "$here/guest_init.sh" "$here/guest_lib.sh" "$0" \
+        /usr/sbin/ip "$source"/model/robots/*/*; echo "$kver") | sha256sum | cut -d' ' -f1)
 if [ ! -f "$image" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$key" ]; then
   echo "kernel tests: building the guest image for kernel $kver"
-  root=$work/root
-  rm -rf "$root"
-  mkdir -p "$root"/{bin,sbin,usr/bin,usr/sbin,proc,sys,dev,tmp,ngpmpc/lib,lib/modules,lib64}
-  cp /bin/busybox "$root/bin/busybox"
-  cp "$here/guest_init.sh" "$root/init"
-  chmod +x "$root/init"
-  # Modules in load order, dependencies first (modprobe reads modules.dep; nothing is loaded here).
-  : > "$root/modules.order"
-  for m in can can-raw can-dev vcan vivid; do
-    modprobe --show-depends -S "$kver" "$m" | awk '$1 == "insmod" {print $2}' | while read -r ko; do
-      dest=$root/lib/modules/$(basename "$ko")
-      if [ ! -f "$dest" ]; then
-        case "$ko" in
-          *.xz) xz -dc "$ko" > "${dest%.xz}"; dest=${dest%.xz} ;;
-          *.zst) zstd -dcq "$ko" > "${dest%.zst}"; dest=${dest%.zst} ;;
-          *) cp "$ko" "$dest" ;;
-        esac
-        echo "/lib/modules/$(basename "$dest")" >> "$root/modules.order"
-      fi
-    done
-  done
+  new_guest_root "$work/root" "$here/guest_init.sh"
+  add_guest_modules can can-raw can-dev vcan vivid
   # iproute2's ip (busybox's cannot create vcan links) and the test binaries, with their libraries.
-  copy_with_libs() {
-    cp "$1" "$2"
-    ldd "$1" | awk '/=>/ {print $3} /ld-linux/ {print $1}' | while read -r lib; do
-      [ -f "$lib" ] && cp -n "$lib" "$root/ngpmpc/lib/" || true
-    done
-  }
   copy_with_libs /usr/sbin/ip "$root/sbin/ip"
   copy_with_libs "$guest_test" "$root/ngpmpc/kernel_guest_test"
   copy_with_libs "$bridge" "$root/ngpmpc/ngpmpc-bridge"
-  cp "$root/ngpmpc/lib/ld-linux-x86-64.so.2" "$root/lib64/ld-linux-x86-64.so.2"
   # The bundled robot (the bridge reads the Panda's limits from it) at a fixed guest path, named
   # by NGPMPC_ROBOTS_DIR in /init: the host's checkout may be anywhere, /tmp included (which the
   # guest covers with a tmpfs).
   cp -r "$source/model/robots" "$root/ngpmpc/robots"
-  (cd "$root" && find . | cpio -o -H newc --quiet | gzip -1) > "$image.tmp"
-  mv "$image.tmp" "$image"
+  pack_guest_root "$image"
   echo "$key" > "$stamp"
-  echo "kernel tests: image $(du -h "$image" | cut -f1)"
 fi
 
 log=$work/console.log

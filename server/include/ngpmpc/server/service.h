@@ -29,6 +29,10 @@ struct ServerConfig {
   bool insecure = false;
   bool reflection = false;       ///< grpc.reflection.v1alpha, behind the token like every method
   double shutdown_grace_s = 30;  ///< running jobs get this long to finish on SIGTERM
+  /// Streaming calls (uploads, watches, downloads) served at once; more: RESOURCE_EXHAUSTED.
+  int max_streams = 32;
+  /// An upload stream that sends nothing for this long is closed (what it stored stays).
+  double stream_idle_s = 120;
   std::string validate() const;
 };
 
