@@ -66,37 +66,76 @@ target_compile_definitions(service_test PRIVATE
   NGPMPC_ROBOT="$<TARGET_FILE:ngpmpc-robot>")
 add_dependencies(service_test ngpmpc ngpmpc-server ngpmpc-robot)
 
-# libFuzzer target for the frame validation path, built with clang (GCC has no libFuzzer) under
-# AddressSanitizer and UndefinedBehaviorSanitizer from the same sources as the server, and run
-# for a bounded time over the committed seed corpus (tests/fuzz/corpus) in both suites.
+# libFuzzer targets for every reader of outside input, built with clang (GCC has no libFuzzer)
+# under AddressSanitizer and UndefinedBehaviorSanitizer from the same sources as the product, and
+# run for a bounded time over their committed seeds in both suites (ctest -L fuzz):
+#   frame_fuzzer        an uploaded frame (header and image) through the server's checks
+#   scene_fuzzer        the scene reader (ngpmpc-scene/1 JSON)
+#   transforms_fuzzer   the transforms.json reader
+#   can_bridge_fuzzer   CAN frames through the codec, the E2E checks and the bridge
+#   robot_model_fuzzer  the URDF and sphere/limit YAML loader
 find_program(NGPMPC_CLANGXX NAMES clang++ clang++-14)
-set(fuzz_corpus ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/corpus)
-if(NGPMPC_CLANGXX)
-  set(fuzzer ${CMAKE_CURRENT_BINARY_DIR}/fuzz/frame_fuzzer)
-  set(fuzz_sources
-    ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/frame_fuzzer.cpp
-    ${PROJECT_SOURCE_DIR}/server/src/frame_validation.cpp
-    ${PROJECT_SOURCE_DIR}/common/src/camera.cpp
-    ${NGPMPC_PROTO_GEN_DIR}/reconstruction.pb.cc)
+# ngpmpc_add_fuzzer(NAME SECONDS SEEDS DIR SOURCES ... [INCLUDES ...] [FLAGS ...] [LIBS ...])
+function(ngpmpc_add_fuzzer name)
+  cmake_parse_arguments(F "" "SECONDS;SEEDS" "SOURCES;INCLUDES;FLAGS;LIBS" ${ARGN})
+  set(fuzzer ${CMAKE_CURRENT_BINARY_DIR}/fuzz/${name})
+  set(includes)
+  foreach(dir ${F_INCLUDES})
+    list(APPEND includes -I${dir})
+  endforeach()
   add_custom_command(
     OUTPUT ${fuzzer}
     COMMAND ${CMAKE_COMMAND} -E make_directory ${CMAKE_CURRENT_BINARY_DIR}/fuzz
     COMMAND ${NGPMPC_CLANGXX} -std=c++20 -g -O1 -fsanitize=fuzzer,address,undefined
-            -fno-sanitize-recover=undefined -Wall -Wextra -Werror
-            -I${PROJECT_SOURCE_DIR}/server/include -I${PROJECT_SOURCE_DIR}/common/include
-            -isystem ${NGPMPC_PROTO_GEN_DIR} -isystem /usr/include/eigen3
-            -isystem /usr/include/opencv4 ${fuzz_sources} -o ${fuzzer}
-            -lprotobuf -lopencv_imgcodecs -lopencv_core -lz -lpthread
-    DEPENDS ${fuzz_sources} ${PROJECT_SOURCE_DIR}/server/include/ngpmpc/server/frame_validation.h
-    COMMENT "clang++ -fsanitize=fuzzer: frame_fuzzer")
-  add_custom_target(frame_fuzzer ALL DEPENDS ${fuzzer})
-  add_test(NAME Fuzz.FrameValidation
+            -fno-sanitize-recover=undefined -Wall -Wextra -Werror ${includes}
+            -isystem /usr/include/eigen3 -isystem /usr/include/opencv4 ${F_FLAGS} ${F_SOURCES}
+            -o ${fuzzer} ${F_LIBS} -lpthread
+    DEPENDS ${F_SOURCES}
+    COMMENT "clang++ -fsanitize=fuzzer: ${name}"
+    VERBATIM)
+  add_custom_target(${name} ALL DEPENDS ${fuzzer})
+  string(REGEX REPLACE "_fuzzer$" "" short ${name})
+  add_test(NAME Fuzz.${short}
            COMMAND ${CMAKE_COMMAND} -E env ASAN_OPTIONS=detect_leaks=0 UBSAN_OPTIONS=halt_on_error=1
                    ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/run_fuzzer.sh ${fuzzer}
-                   ${CMAKE_CURRENT_BINARY_DIR}/fuzz_corpus ${fuzz_corpus} 30)
-  set_tests_properties(Fuzz.FrameValidation PROPERTIES LABELS fuzz TIMEOUT 300)
+                   ${CMAKE_CURRENT_BINARY_DIR}/fuzz_corpus_${short} ${F_SEEDS} ${F_SECONDS})
+  set_tests_properties(Fuzz.${short} PROPERTIES LABELS fuzz TIMEOUT 300)
+endfunction()
+if(NGPMPC_CLANGXX)
+  set(src ${PROJECT_SOURCE_DIR})
+  set(fuzz_dir ${CMAKE_CURRENT_SOURCE_DIR}/fuzz)
+  ngpmpc_add_fuzzer(frame_fuzzer SECONDS 20 SEEDS ${fuzz_dir}/corpus
+    SOURCES ${fuzz_dir}/frame_fuzzer.cpp ${src}/server/src/frame_validation.cpp
+            ${src}/common/src/camera.cpp ${NGPMPC_PROTO_GEN_DIR}/reconstruction.pb.cc
+    INCLUDES ${src}/server/include ${src}/common/include
+    FLAGS -isystem ${NGPMPC_PROTO_GEN_DIR}
+    LIBS -lprotobuf -lopencv_imgcodecs -lopencv_core -lz)
+  ngpmpc_add_fuzzer(scene_fuzzer SECONDS 10 SEEDS ${fuzz_dir}/seeds/scene
+    SOURCES ${fuzz_dir}/scene_fuzzer.cpp ${src}/sim/src/scene.cpp ${src}/sim/src/shapes.cpp
+            ${src}/sim/src/mesh_shape.cpp ${src}/sim/src/profile.cpp ${src}/sim/src/texture.cpp
+            ${src}/sim/src/winding_number.cpp
+            ${src}/common/src/mesh_index.cpp ${src}/common/src/embree_device.cpp
+            ${src}/common/src/triangle_mesh.cpp
+    INCLUDES ${src}/sim/include ${src}/common/include
+    LIBS -lembree3 -lassimp)
+  ngpmpc_add_fuzzer(transforms_fuzzer SECONDS 10 SEEDS ${fuzz_dir}/seeds/transforms
+    SOURCES ${fuzz_dir}/transforms_fuzzer.cpp ${src}/common/src/transforms_json.cpp
+            ${src}/common/src/camera.cpp
+    INCLUDES ${src}/common/include)
+  ngpmpc_add_fuzzer(can_bridge_fuzzer SECONDS 10 SEEDS ${fuzz_dir}/seeds/can_bridge
+    SOURCES ${fuzz_dir}/can_bridge_fuzzer.cpp ${src}/firmware_bridge/src/bridge.cpp
+            ${src}/firmware_bridge/src/joint_drive.cpp ${src}/firmware_bridge/src/joint_bus.cpp
+            ${src}/firmware_bridge/src/e2e.cpp ${src}/firmware_bridge/src/can_transport.cpp
+            ${src}/firmware_bridge/src/mock_bus.cpp ${src}/firmware_bridge/src/socketcan.cpp
+            ${src}/common/src/clock.cpp
+    INCLUDES ${src}/firmware_bridge/include ${src}/common/include)
+  ngpmpc_add_fuzzer(robot_model_fuzzer SECONDS 10 SEEDS ${fuzz_dir}/seeds/robot_model
+    SOURCES ${fuzz_dir}/robot_model_fuzzer.cpp ${src}/model/src/robot_model.cpp
+    INCLUDES ${src}/model/include ${src}/common/include
+    FLAGS -DNGPMPC_ROBOTS_DIR=\"${src}/model/robots\"
+    LIBS -lurdfdom_model -lyaml-cpp)
 else()
-  message(WARNING "clang++ not found: the frame-validation fuzz target is not built")
+  message(WARNING "clang++ not found: the fuzz targets are not built")
 endif()
 add_executable(frame_fuzz_seeds fuzz/make_seeds.cpp)
 target_link_libraries(frame_fuzz_seeds PRIVATE ngpmpc_proto_messages opencv_core opencv_imgcodecs

@@ -73,8 +73,14 @@ RobotModel RobotModel::load(const std::filesystem::path& urdf_path,
   if (!link) fail(config_path, "tip_link: no link \"" + tip + "\" in " + urdf_path.string());
 
   // Walk from the tip to the root, then build the chain root first.
+  // A joint whose child is an ancestor of its parent makes the parent links a loop (urdfdom
+  // does not refuse it): a chain longer than the model's links is one (found by the fuzzer).
   std::vector<urdf::LinkConstSharedPtr> chain;
-  for (; link; link = link->getParent()) chain.push_back(link);
+  for (; link; link = link->getParent()) {
+    chain.push_back(link);
+    if (chain.size() > model->links_.size())
+      fail(urdf_path, "the links from \"" + tip + "\" towards the root form a loop");
+  }
   std::reverse(chain.begin(), chain.end());
 
   RobotModel r;

@@ -10,10 +10,10 @@
 #include <atomic>
 #include <bit>
 #include <condition_variable>
+#include <fstream>
 #include <map>
 #include <optional>
 #include <thread>
-#include <fstream>
 
 #include "ngpmpc/common/dense_grid.h"
 #include "ngpmpc/server/reflection_service.h"

@@ -120,8 +120,8 @@ int upload(const std::string& target, const fs::path& state) {
     std::vector<UploadFrame> batch;
     for (uint32_t i = next; i < next + 8; ++i) batch.push_back(frameOf(i));
     client.upload(scan_id, batch, [&](const ngpmpc::reconstruction::v1::FrameAck& ack) {
-      appendSynced(state / "acked.log", std::to_string(ack.frame_index()) + " " +
-                                            std::to_string(ack.crc32()) + "\n");
+      appendSynced(state / "acked.log",
+                   std::to_string(ack.frame_index()) + " " + std::to_string(ack.crc32()) + "\n");
     });
     next += 8;
     if (rc != 0) return rc;  // a loss is the result; no need to go on
