@@ -6,6 +6,8 @@
 #include <fstream>
 #include <stdexcept>
 
+#include <unistd.h>
+
 #include "ngpmpc/common/esdf_vdb.h"
 #include "ngpmpc/common/progress.h"
 #include "ngpmpc/recon/saved_field.h"
@@ -65,6 +67,45 @@ double heldOutPsnr(const RadianceFieldTrainer& field, const CameraIntrinsics& k,
   return count ? -10.0 * std::log10(std::max(se / double(count), 1e-12)) : 0.0;
 }
 
+GridSpec esdfGridSpec(const ReconstructOptions& o, const Eigen::AlignedBox3d& workspace) {
+  return o.esdf_voxel_m > 0
+             ? GridSpec::covering(workspace.min() - Eigen::Vector3d::Constant(o.esdf_padding_m),
+                                  workspace.max() + Eigen::Vector3d::Constant(o.esdf_padding_m),
+                                  o.esdf_voxel_m)
+             : GridSpec::cellCentres(workspace.min(), workspace.max(),
+                                     Eigen::Vector3i(300, 250, 90));
+}
+
+std::string MemoryEstimate::describe() const {
+  const auto gib = [](uint64_t b) {
+    char t[32];
+    std::snprintf(t, sizeof t, "%.2f GiB", double(b) / double(1ull << 30));
+    return std::string(t);
+  };
+  return gib(total()) + " (trainer " + gib(trainer_bytes) + ", frames " + gib(frames_bytes) +
+         ", density grid of " + std::to_string(density_voxels) + " voxels " + gib(density_bytes) +
+         ", ESDF of " + std::to_string(esdf_values) + " values " + gib(esdf_bytes) + ")";
+}
+
+MemoryEstimate estimateMemory(const ReconstructOptions& o, const Eigen::AlignedBox3d& workspace,
+                              size_t frames, int width, int height) {
+  // Measured (reconstruct.h): 1 GiB of trainer at the default 16 levels x 2^19 x 2 features,
+  // scaling with the table; 1.1 bytes per decoded byte of frames; 12 bytes per density voxel and
+  // per ESDF value (the grids and the work arrays of the stages beside them).
+  MemoryEstimate m;
+  const HashEncodingConfig& h = o.trainer.hash;
+  const double table = double(h.levels) * double(1ull << h.log2_table_size) * h.features_per_level;
+  m.trainer_bytes = uint64_t(double(1ull << 30) * table / (16.0 * (1 << 19) * 2));
+  m.frames_bytes = uint64_t(1.1 * double(frames) * width * height * 3);
+  const GridSpec esdf = esdfGridSpec(o, workspace);
+  const GridSpec density = densityGridSpec(esdf, workspace, o.extraction);
+  m.density_voxels = uint64_t(density.dims.x()) * density.dims.y() * density.dims.z();
+  m.esdf_values = uint64_t(esdf.dims.x()) * esdf.dims.y() * esdf.dims.z();
+  m.density_bytes = 12 * m.density_voxels;
+  m.esdf_bytes = 12 * m.esdf_values;
+  return m;
+}
+
 nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
                            const ReconstructOptions& o, const std::filesystem::path& out_dir,
                            const StepCallback& on_step) {
@@ -92,6 +133,16 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
     (hold ? held_out : train.views).push_back(std::move(all.views[n]));
   }
   timings["load_s"] = since(t0);
+  // Before the minutes of training: a job that cannot fit this machine is an error now, with
+  // the part that does not fit, not a swap storm or an OOM kill at the extraction.
+  const MemoryEstimate memory = estimateMemory(o, *workspace, all.views.size(),
+                                               all.intrinsics.width, all.intrinsics.height);
+  const uint64_t physical = uint64_t(::sysconf(_SC_PHYS_PAGES)) * uint64_t(::sysconf(_SC_PAGESIZE));
+  if (memory.total() > physical)
+    throw std::runtime_error("memory: the reconstruction would need about " + memory.describe() +
+                             ", more than this machine's " + std::to_string(physical >> 20) +
+                             " MiB; use a coarser --mesh-voxel or --esdf-voxel");
+  report["memory_estimate_bytes"] = memory.total();
   std::filesystem::create_directories(out_dir);
 
   // Train.
@@ -136,13 +187,7 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
   timings["held_out_psnr_s"] = since(t0);
 
   // Geometry.
-  const GridSpec esdf_spec =
-      o.esdf_voxel_m > 0
-          ? GridSpec::covering(workspace->min() - Eigen::Vector3d::Constant(o.esdf_padding_m),
-                               workspace->max() + Eigen::Vector3d::Constant(o.esdf_padding_m),
-                               o.esdf_voxel_m)
-          : GridSpec::cellCentres(workspace->min(), workspace->max(),
-                                  Eigen::Vector3i(300, 250, 90));
+  const GridSpec esdf_spec = esdfGridSpec(o, *workspace);
   ExtractionResult geo;
   if (o.save_field_dir.empty()) {
     geo = extractGeometry(*trainer, camera, trainer->refinedPoses(), esdf_spec, *workspace,

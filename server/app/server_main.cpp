@@ -79,6 +79,9 @@ int main(int argc, char** argv) {
                  "an upload stream that sends nothing this long is closed")
       ->check(CLI::Range(1.0, 86400.0))
       ->capture_default_str();
+  app.add_option("--max-job-memory", c.scheduler.max_job_memory_bytes,
+                 "bytes a job may use at its estimated peak (0: half of physical memory)")
+      ->capture_default_str();
   app.add_option("--max-queued-jobs", c.scheduler.max_queued_jobs, "jobs waiting at once")
       ->check(CLI::Range(1, 100000))
       ->capture_default_str();

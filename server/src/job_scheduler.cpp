@@ -74,6 +74,11 @@ JobScheduler::JobScheduler(FrameStore& store, const SchedulerOptions& options)
 
 JobScheduler::~JobScheduler() { shutdown(0); }
 
+uint64_t JobScheduler::maxJobMemory() const {
+  if (options_.max_job_memory_bytes) return options_.max_job_memory_bytes;
+  return uint64_t(::sysconf(_SC_PHYS_PAGES)) * uint64_t(::sysconf(_SC_PAGESIZE)) / 2;
+}
+
 recon::ReconstructOptions JobScheduler::resolve(const pb::JobOptions& o) const {
   recon::ReconstructOptions r = options_.defaults;
   if (o.iterations()) r.trainer.iterations = int(o.iterations());
@@ -141,6 +146,20 @@ pb::Job JobScheduler::submit(const std::string& scan_id, const pb::JobOptions& o
   pb::JobOptions resolved_options = o;
   const recon::ReconstructOptions resolved = resolve(o);
   if (const std::string e = resolved.trainer.validate(); !e.empty()) invalid("options: " + e);
+  {
+    const pb::Box& w = scan.workspace();
+    const Eigen::AlignedBox3d box(Eigen::Vector3d(w.min().x(), w.min().y(), w.min().z()),
+                                  Eigen::Vector3d(w.max().x(), w.max().y(), w.max().z()));
+    const recon::MemoryEstimate need =
+        recon::estimateMemory(resolved, box, scan.frame_count(), int(scan.intrinsics().width()),
+                              int(scan.intrinsics().height()));
+    const uint64_t limit = maxJobMemory();
+    if (need.total() > limit)
+      throw ServiceError(Code::kResourceExhausted,
+                         "options: the job would need about " + need.describe() +
+                             ", the limit is " + std::to_string(limit >> 20) +
+                             " MiB (max_job_memory); use a coarser mesh_voxel_m or esdf_voxel_m");
+  }
   resolved_options.set_iterations(uint32_t(resolved.trainer.iterations));
 
   std::lock_guard lock(mutex_);

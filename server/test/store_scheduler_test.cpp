@@ -538,6 +538,34 @@ TEST_F(SchedulerTest, AJobInterruptedByShutdownIsQueuedAgainForTheNextStart) {
   EXPECT_EQ(store.getJob(job_id).state(), pb::JOB_QUEUED);
 }
 
+// A job is refused before it starts when its estimated peak memory exceeds the limit, with both
+// numbers; the estimate grows with the grids it asks for.
+TEST_F(SchedulerTest, AJobOverTheMemoryLimitIsRefusedBeforeItStarts) {
+  FrameStore store(dir_, limits_);
+  SchedulerOptions options;
+  options.max_job_memory_bytes = 512ull << 20;  // below the trainer alone
+  JobScheduler scheduler(store, options);
+  const std::string scan_id = scanWithFrames(store, 2);
+  try {
+    scheduler.submit(scan_id, smallJob());
+    ADD_FAILURE() << "a job over the memory limit was queued";
+  } catch (const ServiceError& e) {
+    EXPECT_EQ(e.code(), Code::kResourceExhausted);
+    EXPECT_NE(std::string(e.what()).find("the limit is 512 MiB (max_job_memory)"),
+              std::string::npos)
+        << e.what();
+  }
+  EXPECT_TRUE(scheduler.list(scan_id).empty());
+  EXPECT_EQ(store.getScan(scan_id, false).state(), pb::SCAN_OPEN);
+  // The 3 m box of a room-sized scan at the default 2 mm mesh voxel: tens of GiB.
+  recon::ReconstructOptions o;
+  const Eigen::AlignedBox3d room(Eigen::Vector3d(-1.5, -1.5, -1.5), Eigen::Vector3d(1.5, 1.5, 1.5));
+  const recon::MemoryEstimate big = recon::estimateMemory(o, room, 50, 1080, 1920);
+  EXPECT_GT(big.total(), 20ull << 30) << big.describe();
+  o.extraction.mesh_voxel_m = 0.01;
+  EXPECT_LT(recon::estimateMemory(o, room, 50, 1080, 1920).total(), 4ull << 30);
+}
+
 // DeleteScan against StartReconstruction on the same scan, from two threads at once: never both
 // succeed (a job of a deleted scan, or a deleted scan under a job).
 TEST_F(SchedulerTest, DeleteScanAndStartReconstructionNeverBothSucceed) {

@@ -9,12 +9,15 @@ mount -t proc proc /proc
 mount -t sysfs sysfs /sys
 mount -t devtmpfs devtmpfs /dev
 mount -t tmpfs tmpfs /tmp
+echo "ngpmpc-guest: kernel $(uname -r) up"
 for m in $(cat /modules.order); do
   insmod "$m" 2> /dev/null || echo "ngpmpc-guest: insmod $m failed"
 done
 for i in $(seq 50); do [ -b /dev/vda ] && break; sleep 0.1; done
+echo "ngpmpc-guest: modules loaded; mounting /dev/vda"
 mkdir -p /data
 mount -t ext4 /dev/vda /data || { echo "NGPMPC_POWER_CUT_ERROR=mount"; poweroff -f; }
+echo "ngpmpc-guest: /dev/vda mounted"
 /sbin/ip link set lo up
 /sbin/ip addr add 10.0.2.15/24 dev eth0
 /sbin/ip link set eth0 up

@@ -44,7 +44,7 @@ if ! dd if=/dev/zero of="$run/odirect" bs=4096 count=1 oflag=direct 2> /dev/null
   cache=writeback
 fi
 rm -f "$run/odirect"
-append="console=ttyS0 rdinit=/init panic=-1 quiet loglevel=3"
+append="console=ttyS0 rdinit=/init panic=-1 quiet loglevel=4"
 [ "$fault" = "--skip-file-fsync" ] && append="$append ngpmpc.fault=skip-file-fsync"
 echo "power-cut: $cuts cuts, disk cache=$cache${fault:+, fault $fault}"
 
@@ -59,14 +59,38 @@ boot() {
 }
 acked_lines() { [ -f "$run/state/acked.log" ] && wc -l < "$run/state/acked.log" || echo 0; }
 
+db_lines() { awk '/^db / { n++ } END { print n + 0 }' "$run/state/results.log" 2> /dev/null || echo 0; }
+boot_failures=0
+# Boots the guest and starts the client; returns once the client has checked the metadata (its
+# "db" line), or fails after 120 s (a boot that hung: retried, and counted).
+boot_and_check() {
+  local tag=$1 want=$(( $(db_lines) + 1 ))
+  for attempt in 1 2 3; do
+    boot "$tag-$attempt"
+    "$client" upload --target "127.0.0.1:$port" --state "$run/state" \
+      > "$run/client-$tag.log" 2>&1 &
+    client_pid=$!
+    for i in $(seq 1200); do
+      [ "$(db_lines)" -ge "$want" ] && return 0
+      kill -0 "$client_pid" 2> /dev/null || break
+      sleep 0.1
+    done
+    kill -9 "$qemu_pid" "$client_pid" 2> /dev/null || true
+    wait "$qemu_pid" "$client_pid" 2> /dev/null || true
+    boot_failures=$(( boot_failures + 1 ))
+    echo "power-cut: boot $tag attempt $attempt: no server answer within 120 s" \
+         "($(tr -d '\r' < "$run/console-$tag-$attempt.log" | grep -a 'ngpmpc-guest\|NGPMPC' | tail -1))"
+  done
+  echo "power-cut: boot $tag failed 3 times" >&2
+  exit 1
+}
+
 start=$(date +%s)
 for cut in $(seq 1 "$cuts"); do
-  boot "$cut"
   before=$(acked_lines)
-  "$client" upload --target "127.0.0.1:$port" --state "$run/state" > "$run/client-$cut.log" 2>&1 &
-  client_pid=$!
+  boot_and_check "$cut"
   # Wait for the first acknowledgement of this boot, then cut after a random 0.2 - 3 s.
-  for i in $(seq 1800); do
+  for i in $(seq 600); do
     [ "$(acked_lines)" -gt "$before" ] && break
     kill -0 "$client_pid" 2> /dev/null || break
     sleep 0.1
@@ -80,14 +104,7 @@ for cut in $(seq 1 "$cuts"); do
   "$client" check-image --image "$disk" --state "$run/state" || true
 done
 # One more boot: the metadata after the last cut.
-boot final
-"$client" upload --target "127.0.0.1:$port" --state "$run/state" > "$run/client-final.log" 2>&1 &
-client_pid=$!
-for i in $(seq 1800); do
-  [ "$(grep -c '^db ' "$run/state/results.log" 2> /dev/null || echo 0)" -gt "$cuts" ] && break
-  kill -0 "$client_pid" 2> /dev/null || break
-  sleep 0.1
-done
+boot_and_check final
 kill -9 "$qemu_pid" "$client_pid" 2> /dev/null || true
 wait 2> /dev/null || true
 
@@ -97,6 +114,7 @@ checks=$(grep -c . "$run/state/results.log" || true)
 lost=$(awk '{ for (i = 1; i <= NF; ++i) if ($i ~ /^lost=/) { split($i, a, "="); s += a[2] } } END { print s + 0 }' "$run/state/results.log")
 failed=$(grep -cv ' lost=0' "$run/state/results.log" || true)
 echo "power-cut: $cuts cuts, $(sort -u "$run/state/acked.log" | wc -l) frames acknowledged," \
-     "$checks checks, $failed with losses, $lost lost frame-checks, $(( $(date +%s) - start )) s"
+     "$checks checks, $failed with losses, $lost lost frame-checks, $boot_failures boots retried," \
+     "$(( $(date +%s) - start )) s"
 [ "$checks" -eq $(( 2 * cuts + 1 )) ] || { echo "power-cut: expected $(( 2 * cuts + 1 )) checks" >&2; exit 1; }
 [ "$lost" -eq 0 ]

@@ -25,6 +25,28 @@ struct ReconstructOptions {
   std::filesystem::path save_field_dir;
 };
 
+/// The ESDF grid a reconstruction writes: esdf_voxel_m over the workspace (and its padding), or
+/// the 300 x 250 x 90 metric grid of the workspace itself.
+GridSpec esdfGridSpec(const ReconstructOptions& options, const Eigen::AlignedBox3d& workspace);
+
+/// An upper estimate of a reconstruction's peak memory, by part. The per-part factors were
+/// measured as peak RSS of `ngpmpc reconstruct` (AMD EPYC, 2 cores, Release; 40 and 120 views,
+/// 320 x 240 and 640 x 480, mesh voxel 2 and 4 mm, three ESDF grids): 1.09-1.21 GiB against
+/// estimates of 1.16-1.31 GiB. docs/SERVER.md has the table.
+struct MemoryEstimate {
+  uint64_t trainer_bytes = 0;  ///< hash tables, their gradients and Adam moments, batch buffers
+  uint64_t frames_bytes = 0;   ///< decoded 8-bit RGB training images
+  uint64_t density_bytes = 0;  ///< the extraction's density grid and its per-voxel work arrays
+  uint64_t esdf_bytes = 0;     ///< the ESDF and its distance-transform buffers
+  uint64_t density_voxels = 0, esdf_values = 0;
+  uint64_t total() const { return trainer_bytes + frames_bytes + density_bytes + esdf_bytes; }
+  /// "2.1 GiB (trainer 1.0 GiB, 120 frames 0.1 GiB, density grid 375 x 300 x 113 ...)".
+  std::string describe() const;
+};
+MemoryEstimate estimateMemory(const ReconstructOptions& options,
+                              const Eigen::AlignedBox3d& workspace, size_t frames, int width,
+                              int height);
+
 /// Called after every training step; returning false stops training early (cancellation).
 using StepCallback = std::function<bool(const TrainingStats&)>;
 

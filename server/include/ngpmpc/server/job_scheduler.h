@@ -25,6 +25,9 @@ struct SchedulerOptions {
   recon::ReconstructOptions defaults;  ///< what a job's zero fields mean
   uint64_t max_esdf_values = 64ull << 20;  ///< dense grid size a job may ask for
   int max_queued_jobs = 64;                ///< jobs waiting at once (more: RESOURCE_EXHAUSTED)
+  /// A job whose estimated peak memory (recon::estimateMemory) exceeds this is refused with
+  /// RESOURCE_EXHAUSTED naming both numbers. 0: half of this machine's physical memory.
+  uint64_t max_job_memory_bytes = 0;
 };
 
 class JobScheduler {
@@ -60,6 +63,8 @@ class JobScheduler {
 
   /// The settings a job's options resolve to.
   recon::ReconstructOptions resolve(const pb::JobOptions& options) const;
+  /// The memory a job may use (max_job_memory_bytes, or half of the physical memory).
+  uint64_t maxJobMemory() const;
 
  private:
   struct Live {
