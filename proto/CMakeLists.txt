@@ -22,14 +22,14 @@ target_link_libraries(ngpmpc_proto_messages PUBLIC protobuf::libprotobuf)
 add_library(ngpmpc_proto STATIC ${gen_dir}/reconstruction.grpc.pb.cc ${gen_dir}/health.pb.cc
                                ${gen_dir}/health.grpc.pb.cc)
 target_link_libraries(ngpmpc_proto PUBLIC ngpmpc_proto_messages gRPC::grpc++)
+# The reflection protocol: the server implements it, the tests ask it.
+add_library(ngpmpc_reflection_proto STATIC ${gen_dir}/reflection.pb.cc ${gen_dir}/reflection.grpc.pb.cc)
+target_link_libraries(ngpmpc_reflection_proto PUBLIC ngpmpc_proto_messages gRPC::grpc++)
 if(NGPMPC_SANITIZE)
   foreach(t ngpmpc_proto_messages ngpmpc_proto ngpmpc_reflection_proto)
     target_compile_options(${t} PRIVATE -fsanitize=address,undefined -fno-omit-frame-pointer)
   endforeach()
 endif()
-# The reflection protocol: the server implements it, the tests ask it.
-add_library(ngpmpc_reflection_proto STATIC ${gen_dir}/reflection.pb.cc ${gen_dir}/reflection.grpc.pb.cc)
-target_link_libraries(ngpmpc_reflection_proto PUBLIC ngpmpc_proto_messages gRPC::grpc++)
 ngpmpc_layer(ngpmpc_proto_messages proto)
 ngpmpc_layer(ngpmpc_reflection_proto proto)
 ngpmpc_layer(ngpmpc_proto proto)

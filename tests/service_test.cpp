@@ -7,7 +7,11 @@
 
 #include <google/protobuf/descriptor.pb.h>
 #include <gtest/gtest.h>
+#include <sys/mount.h>
 #include <zlib.h>
+
+#include <cerrno>
+#include <cstring>
 
 #include <atomic>
 #include <cmath>
@@ -926,6 +930,69 @@ TEST_F(ServiceTest, StreamsAreCappedAndAnIdleUploadIsClosed) {
   EXPECT_NE(server.log().find("event=stream_idle_closed"), std::string::npos) << server.log();
   std::this_thread::sleep_for(std::chrono::milliseconds(200));
   EXPECT_EQ(mesh_status().error_code(), grpc::StatusCode::NOT_FOUND);  // the slot is free again
+}
+
+// A full disk from outside, as an operator meets it: the data folder on a 12 MiB tmpfs (skipped
+// where mounting is not allowed). Uploads end in RESOURCE_EXHAUSTED, never INTERNAL; with the
+// disk then filled to the last byte, DeleteScan still frees space and uploads go on; after
+// kill -9 every acknowledged frame is there.
+TEST_F(ServiceTest, AFullDiskIsResourceExhaustedAndDeleteScanFreesIt) {
+  const fs::path mnt = kOut / "full_disk";
+  fs::create_directories(mnt);
+  if (::mount("ngpmpc-test", mnt.c_str(), "tmpfs", 0, "size=12m") != 0)
+    GTEST_SKIP() << "cannot mount a tmpfs here: " << std::strerror(errno);
+  struct Unmount {
+    fs::path p;
+    ~Unmount() { ::umount2(p.c_str(), MNT_DETACH); }
+  } unmount{mnt};
+  const Dataset d = load(renderedScan(24, 160, 120));
+  std::map<std::string, size_t> acknowledged;  // scan -> frames
+  std::string refusal;
+  {
+    Server server(mnt / "data");
+    ReconstructionClient client(optionsFor(server));
+    client.waitUntilServing(10);
+    for (int n = 0; n < 200 && refusal.empty(); ++n) {
+      const std::string scan = client.createScan(d.intrinsics, d.workspace).scan_id();
+      try {
+        client.upload(scan, d.frames, [&](const rpb::FrameAck&) { ++acknowledged[scan]; });
+      } catch (const RpcError& e) {
+        refusal = RpcError::codeName(e.code()) + ": " + e.serverMessage();
+      }
+    }
+    EXPECT_EQ(refusal.rfind("RESOURCE_EXHAUSTED", 0), 0u) << refusal;
+    EXPECT_GT(acknowledged.size(), 2u);
+    {  // another program takes the rest
+      std::ofstream filler(mnt / "filler", std::ios::binary);
+      const std::string block(64 << 10, 'x');
+      while (filler.write(block.data(), block.size())) {
+      }
+    }
+    {
+      std::ofstream filler(mnt / "filler", std::ios::binary | std::ios::app);
+      while (filler.put('x')) {
+      }
+    }
+    try {
+      client.createScan(d.intrinsics, d.workspace);
+      ADD_FAILURE() << "a scan was created on a full disk";
+    } catch (const RpcError& e) {
+      EXPECT_EQ(e.code(), grpc::StatusCode::RESOURCE_EXHAUSTED) << e.what();
+    }
+    const std::string freed = acknowledged.begin()->first;
+    client.deleteScan(freed);  // must succeed on the full disk
+    acknowledged.erase(freed);
+    fs::remove(mnt / "filler");
+    const std::string again = client.createScan(d.intrinsics, d.workspace).scan_id();
+    client.upload(again, std::vector<UploadFrame>(d.frames.begin(), d.frames.begin() + 4),
+                  [&](const rpb::FrameAck&) { ++acknowledged[again]; });
+    server.kill9();
+  }
+  Server server(mnt / "data");
+  ReconstructionClient client(optionsFor(server));
+  client.waitUntilServing(10);
+  for (const auto& [scan, frames] : acknowledged)
+    EXPECT_GE(size_t(client.getScan(scan).frame_count()), frames) << scan;
 }
 
 // Settings from a config file: a frames-per-scan limit of 2 refuses the third frame, names the

@@ -128,6 +128,7 @@ void writeDenseGrid(const std::filesystem::path& path, const DenseGrid& grid) {
   out.write(reinterpret_cast<const char*>(s.voxel_size_m.data()), 3 * sizeof(double));
   out.write(reinterpret_cast<const char*>(grid.values().data()),
             std::streamsize(grid.values().size() * sizeof(float)));
+  out.close();  // the last buffered bytes: a full disk shows here
   if (!out) throw std::runtime_error(path.string() + ": write failed");
 }
 

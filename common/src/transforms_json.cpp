@@ -57,6 +57,7 @@ void writeTransformsJson(const std::filesystem::path& path, const ScanDataset& d
   std::ofstream out(path);
   if (!out) throw std::runtime_error(path.string() + ": cannot open for writing");
   out << j.dump(1) << "\n";
+  out.close();  // the last buffered bytes: a full disk shows here
   if (!out) throw std::runtime_error(path.string() + ": write failed");
 }
 

@@ -40,6 +40,7 @@ void writePly(const std::filesystem::path& path, const TriangleMesh& mesh) {
     out.write(reinterpret_cast<const char*>(&three), 1);
     out.write(reinterpret_cast<const char*>(t.data()), 3 * sizeof(int));
   }
+  out.close();  // the last buffered bytes: a full disk shows here
   if (!out) throw std::runtime_error(path.string() + ": write failed");
 }
 

@@ -108,7 +108,7 @@ MemoryEstimate estimateMemory(const ReconstructOptions& o, const Eigen::AlignedB
 
 nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
                            const ReconstructOptions& o, const std::filesystem::path& out_dir,
-                           const StepCallback& on_step) {
+                           const StepCallback& on_step, const StageCallback& on_stage) {
   validate(o.extraction);  // before the minutes of training, not after
   const auto start = Clock::now();
   nlohmann::json report;
@@ -135,8 +135,8 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
   timings["load_s"] = since(t0);
   // Before the minutes of training: a job that cannot fit this machine is an error now, with
   // the part that does not fit, not a swap storm or an OOM kill at the extraction.
-  const MemoryEstimate memory = estimateMemory(o, *workspace, all.views.size(),
-                                               all.intrinsics.width, all.intrinsics.height);
+  const MemoryEstimate memory =
+      estimateMemory(o, *workspace, all.views.size(), all.intrinsics.width, all.intrinsics.height);
   const uint64_t physical = uint64_t(::sysconf(_SC_PHYS_PAGES)) * uint64_t(::sysconf(_SC_PAGESIZE));
   if (memory.total() > physical)
     throw std::runtime_error("memory: the reconstruction would need about " + memory.describe() +
@@ -183,27 +183,27 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
   const TrainingStats& stats = trainer->stats();
 
   t0 = Clock::now();
+  if (on_stage) on_stage("held_out_psnr");
   const double psnr = held_out.empty() ? std::nan("") : heldOutPsnr(*trainer, camera, held_out, 4);
   timings["held_out_psnr_s"] = since(t0);
 
-  // Geometry.
+  // Geometry: the density, then the extraction chain on it (extractGeometry's two halves, with a
+  // stage boundary between them).
   const GridSpec esdf_spec = esdfGridSpec(o, *workspace);
-  ExtractionResult geo;
-  if (o.save_field_dir.empty()) {
-    geo = extractGeometry(*trainer, camera, trainer->refinedPoses(), esdf_spec, *workspace,
-                          o.extraction);
-  } else {
-    validate(o.extraction);  // before the density is sampled
-    t0 = Clock::now();
-    DenseGrid density =
-        sampleDensity(*trainer, densityGridSpec(esdf_spec, *workspace, o.extraction));
-    const double density_s = since(t0);
+  validate(o.extraction);  // before the density is sampled
+  if (on_stage) on_stage("density");
+  t0 = Clock::now();
+  DenseGrid density = sampleDensity(*trainer, densityGridSpec(esdf_spec, *workspace, o.extraction));
+  const double density_s = since(t0);
+  if (!o.save_field_dir.empty()) {
     saveField(o.save_field_dir, density, dataset, trainer->refinedPoses());
-    geo = extractFromDensity(std::move(density), camera, trainer->refinedPoses(), esdf_spec,
-                             *workspace, o.extraction);
-    geo.seconds_density += density_s;
     report["saved_field"] = o.save_field_dir.string();
   }
+  if (on_stage) on_stage("extraction");
+  ExtractionResult geo = extractFromDensity(std::move(density), camera, trainer->refinedPoses(),
+                                            esdf_spec, *workspace, o.extraction);
+  geo.seconds_density += density_s;
+  if (on_stage) on_stage("writing");
   timings["density_s"] = geo.seconds_density;
   timings["mesh_s"] = geo.seconds_mesh;
   timings["visibility_s"] = geo.seconds_visibility;
@@ -263,7 +263,12 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
       geo.density_voxels ? double(geo.floor_voxels) / double(geo.density_voxels) : 0.0;
   report["floater_share"] =
       geo.density_voxels ? double(geo.floater_voxels) / double(geo.density_voxels) : 0.0;
-  std::ofstream(out_dir / "report.json") << report.dump(2) << "\n";
+  {
+    std::ofstream out(out_dir / "report.json");
+    out << report.dump(2) << "\n";
+    out.close();  // a full disk shows at the last flush
+    if (!out) throw std::runtime_error((out_dir / "report.json").string() + ": write failed");
+  }
   return report;
 }
 

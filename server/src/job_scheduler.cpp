@@ -362,8 +362,16 @@ void JobScheduler::run(const std::string& job_id) {
       live->train_start = Clock::now();
       changed();
     }
-    const nlohmann::json report = recon::reconstruct(dataset, options, partial, on_step);
-    if (live->cancel) throw Cancelled{};  // a cancel during the extraction: no results
+    // Between the stages after training: a cancel or a shutdown takes effect there too.
+    const recon::StageCallback on_stage = [&](const char*) {
+      if (live->cancel) throw Cancelled{};
+      if (interrupt_) throw Interrupted{};
+      std::lock_guard lock(mutex_);
+      live->job.set_stage(pb::STAGE_EXTRACTING);
+      changed();
+    };
+    const nlohmann::json report = recon::reconstruct(dataset, options, partial, on_step, on_stage);
+    if (live->cancel) throw Cancelled{};  // a cancel during the last stage: no results
     FrameStore::writeResultManifest(partial);
     syncTree(partial);
     fs::rename(partial, result);

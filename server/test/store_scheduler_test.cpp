@@ -538,6 +538,24 @@ TEST_F(SchedulerTest, AJobInterruptedByShutdownIsQueuedAgainForTheNextStart) {
   EXPECT_EQ(store.getJob(job_id).state(), pb::JOB_QUEUED);
 }
 
+// A cancel after training (while the job is EXTRACTING) ends it CANCELLED, without results.
+TEST_F(SchedulerTest, ACancelDuringTheExtractionEndsTheJobCancelled) {
+  FrameStore store(dir_, limits_);
+  JobScheduler scheduler(store, {});
+  pb::JobOptions o = smallJob();
+  o.set_mesh_voxel_m(0.004);  // an extraction of a second or more
+  const std::string job_id = scheduler.submit(scanWithFrames(store, 6), o).job_id();
+  const auto until = std::chrono::steady_clock::now() + std::chrono::minutes(3);
+  while (scheduler.get(job_id).stage() != pb::STAGE_EXTRACTING &&
+         std::chrono::steady_clock::now() < until)
+    std::this_thread::sleep_for(std::chrono::milliseconds(2));
+  ASSERT_EQ(scheduler.get(job_id).stage(), pb::STAGE_EXTRACTING);
+  scheduler.cancel(job_id);
+  const pb::Job done = waitForEnd(scheduler, job_id);
+  EXPECT_EQ(done.state(), pb::JOB_CANCELLED) << done.error();
+  EXPECT_FALSE(fs::exists(store.jobResultDir(job_id)));
+}
+
 // A job is refused before it starts when its estimated peak memory exceeds the limit, with both
 // numbers; the estimate grows with the grids it asks for.
 TEST_F(SchedulerTest, AJobOverTheMemoryLimitIsRefusedBeforeItStarts) {

@@ -31,8 +31,8 @@ GridSpec esdfGridSpec(const ReconstructOptions& options, const Eigen::AlignedBox
 
 /// An upper estimate of a reconstruction's peak memory, by part. The per-part factors were
 /// measured as peak RSS of `ngpmpc reconstruct` (AMD EPYC, 2 cores, Release; 40 and 120 views,
-/// 320 x 240 and 640 x 480, mesh voxel 2 and 4 mm, three ESDF grids): 1.09-1.21 GiB against
-/// estimates of 1.16-1.31 GiB. docs/SERVER.md has the table.
+/// 320 x 240 and 640 x 480, mesh voxel 2 and 4 mm, three ESDF grids): 0.3 % low to 11 % high.
+/// docs/SERVER.md has the table.
 struct MemoryEstimate {
   uint64_t trainer_bytes = 0;  ///< hash tables, their gradients and Adam moments, batch buffers
   uint64_t frames_bytes = 0;   ///< decoded 8-bit RGB training images
@@ -49,11 +49,15 @@ MemoryEstimate estimateMemory(const ReconstructOptions& options,
 
 /// Called after every training step; returning false stops training early (cancellation).
 using StepCallback = std::function<bool(const TrainingStats&)>;
+/// Called as each stage after training starts ("held_out_psnr", "density", "extraction",
+/// "writing"); it may throw to abandon the reconstruction there (a server's cancel).
+using StageCallback = std::function<void(const char* stage)>;
 
 /// Runs the whole chain and writes the outputs into out_dir; returns the report.
 nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
                            const ReconstructOptions& options, const std::filesystem::path& out_dir,
-                           const StepCallback& on_step = nullptr);
+                           const StepCallback& on_step = nullptr,
+                           const StageCallback& on_stage = nullptr);
 
 /// The workspace of a dataset (its ngpmpc.workspace block), or nullopt.
 std::optional<Eigen::AlignedBox3d> datasetWorkspace(const ScanDataset& dataset);
