@@ -68,7 +68,8 @@ add_dependencies(service_test ngpmpc ngpmpc-server ngpmpc-robot)
 
 # libFuzzer targets for every reader of outside input, built with clang (GCC has no libFuzzer)
 # under AddressSanitizer and UndefinedBehaviorSanitizer from the same sources as the product, and
-# run for a bounded time over their committed seeds in both suites (ctest -L fuzz):
+# run for a bounded time over their committed seeds in the sanitizer suite (make test-sanitize;
+# there ctest -L fuzz runs them alone; the Release suite does not build them again):
 #   frame_fuzzer        an uploaded frame (header and image) through the server's checks
 #   scene_fuzzer        the scene reader (ngpmpc-scene/1 JSON)
 #   transforms_fuzzer   the transforms.json reader
@@ -101,7 +102,7 @@ function(ngpmpc_add_fuzzer name)
                    ${CMAKE_CURRENT_BINARY_DIR}/fuzz_corpus_${short} ${F_SEEDS} ${F_SECONDS})
   set_tests_properties(Fuzz.${short} PROPERTIES LABELS fuzz TIMEOUT 300)
 endfunction()
-if(NGPMPC_CLANGXX)
+if(NGPMPC_CLANGXX AND NGPMPC_SANITIZE)
   set(src ${PROJECT_SOURCE_DIR})
   set(fuzz_dir ${CMAKE_CURRENT_SOURCE_DIR}/fuzz)
   ngpmpc_add_fuzzer(frame_fuzzer SECONDS 20 SEEDS ${fuzz_dir}/corpus
@@ -134,7 +135,7 @@ if(NGPMPC_CLANGXX)
     INCLUDES ${src}/model/include ${src}/common/include
     FLAGS -DNGPMPC_ROBOTS_DIR=\"${src}/model/robots\"
     LIBS -lurdfdom_model -lyaml-cpp)
-else()
+elseif(NGPMPC_SANITIZE)
   message(WARNING "clang++ not found: the fuzz targets are not built")
 endif()
 add_executable(frame_fuzz_seeds fuzz/make_seeds.cpp)
