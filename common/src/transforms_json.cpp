@@ -67,7 +67,7 @@ ScanDataset readTransformsJson(const std::filesystem::path& path) {
   json j;
   try {
     j = json::parse(in);
-  } catch (const json::parse_error& e) {
+  } catch (const json::exception& e) {  // syntax, and numbers beyond a double (out_of_range)
     throw std::runtime_error(path.string() + ": not valid JSON: " + e.what());
   }
   if (!j.is_object()) fail(path, "(root)", "must be an object");

@@ -41,6 +41,40 @@ Eigen::VectorXd readVector(const YAML::Node& node, const std::string& key, int n
   return v;
 }
 
+// The offset of the first byte that does not begin or continue a well-formed UTF-8 sequence
+// (RFC 3629: no overlong forms, no surrogates, nothing above U+10FFFF), or npos.
+size_t firstInvalidUtf8(const std::string& text) {
+  const auto* s = reinterpret_cast<const unsigned char*>(text.data());
+  const size_t n = text.size();
+  for (size_t i = 0; i < n;) {
+    const unsigned c = s[i];
+    size_t len = 0;
+    unsigned lo = 0x80, hi = 0xbf;  // the allowed range of the second byte
+    if (c < 0x80) {
+      len = 1;
+    } else if (c >= 0xc2 && c <= 0xdf) {
+      len = 2;
+    } else if (c >= 0xe0 && c <= 0xef) {
+      len = 3;
+      if (c == 0xe0) lo = 0xa0;
+      if (c == 0xed) hi = 0x9f;
+    } else if (c >= 0xf0 && c <= 0xf4) {
+      len = 4;
+      if (c == 0xf0) lo = 0x90;
+      if (c == 0xf4) hi = 0x8f;
+    } else {
+      return i;
+    }
+    if (i + len > n) return i;
+    for (size_t k = 1; k < len; ++k) {
+      const unsigned b = s[i + k];
+      if (b < (k == 1 ? lo : 0x80u) || b > (k == 1 ? hi : 0xbfu)) return i;
+    }
+    i += len;
+  }
+  return std::string::npos;
+}
+
 }  // namespace
 
 std::filesystem::path RobotModel::robotsDir() {
@@ -59,7 +93,13 @@ RobotModel RobotModel::load(const std::filesystem::path& urdf_path,
   if (!in) fail(urdf_path, "cannot open URDF");
   std::stringstream text;
   text << in.rdbuf();
-  const urdf::ModelInterfaceSharedPtr model = urdf::parseURDF(text.str());
+  // urdfdom parses with tinyxml 2.6, which steps over a UTF-8 sequence by its lead byte: a lead
+  // byte at the end of the text makes it read past the buffer (found by the fuzzer under
+  // AddressSanitizer). Text that is not UTF-8 is refused before it gets there.
+  const std::string urdf_text = text.str();
+  if (const size_t bad = firstInvalidUtf8(urdf_text); bad != std::string::npos)
+    fail(urdf_path, "not UTF-8 text (byte " + std::to_string(bad) + ")");
+  const urdf::ModelInterfaceSharedPtr model = urdf::parseURDF(urdf_text);
   if (!model) fail(urdf_path, "not a valid URDF (urdfdom could not parse it)");
   YAML::Node config;
   try {

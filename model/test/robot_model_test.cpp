@@ -111,6 +111,15 @@ TEST(RobotModel, ErrorsNameTheFileAndField) {
   std::ofstream(dir / "bad.urdf")
       << "<robot name='x'><link name='a'/><joint name='j' type='revolute'>";
   EXPECT_THROW(RobotModel::load(dir / "bad.urdf", dir / "r.yaml"), std::runtime_error);
+  // Not UTF-8 (a lead byte at the very end made tinyxml read past its buffer): refused first.
+  std::ofstream(dir / "latin1.urdf") << "<robot name='x'><link name='a\xd0";
+  try {
+    RobotModel::load(dir / "latin1.urdf", dir / "r.yaml");
+    ADD_FAILURE() << "a URDF that is not UTF-8 was parsed";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("not UTF-8 text (byte 29)"), std::string::npos)
+        << e.what();
+  }
 }
 
 TEST(SphereFit, ThreeJointRobotLoadsWithFittedSpheres) {

@@ -319,7 +319,7 @@ Scene parseScene(const std::string& text, const std::filesystem::path& base_dir,
   json j;
   try {
     j = json::parse(text);
-  } catch (const json::parse_error& e) {
+  } catch (const json::exception& e) {  // syntax, and numbers beyond a double (out_of_range)
     throw SceneError(source + ": not valid JSON: " + e.what());
   }
   const Reader root(j, "", source);
