@@ -542,9 +542,9 @@ TEST_F(SchedulerTest, AJobInterruptedByShutdownIsQueuedAgainForTheNextStart) {
 TEST_F(SchedulerTest, ACancelDuringTheExtractionEndsTheJobCancelled) {
   FrameStore store(dir_, limits_);
   JobScheduler scheduler(store, {});
-  pb::JobOptions o = smallJob();
-  o.set_mesh_voxel_m(0.004);  // an extraction of a second or more
-  const std::string job_id = scheduler.submit(scanWithFrames(store, 6), o).job_id();
+  // EXTRACTING lasts from the last training step through the held-out PSNR, the density, the
+  // extraction and the writing: long enough to be seen by a 2 ms poll.
+  const std::string job_id = scheduler.submit(scanWithFrames(store, 6), smallJob()).job_id();
   const auto until = std::chrono::steady_clock::now() + std::chrono::minutes(3);
   while (scheduler.get(job_id).stage() != pb::STAGE_EXTRACTING &&
          std::chrono::steady_clock::now() < until)
