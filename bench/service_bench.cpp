@@ -12,13 +12,13 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <map>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
-#include <algorithm>
-#include <map>
 #include <thread>
 
 #include "bench_util.h"
@@ -172,9 +172,10 @@ int main(int argc, char** argv) {
         try {
           robot::ReconstructionClient own(options);  // one channel per robot, as in the field
           const CameraIntrinsics kk = CameraIntrinsics::fromFov(640, 480, 60);
-          robot_scans[r] = own.createScan(kk, Eigen::AlignedBox3d(Eigen::Vector3d(0, -0.3, 0),
-                                                                  Eigen::Vector3d(0.75, 0.3, 0.225)))
-                               .scan_id();
+          robot_scans[r] =
+              own.createScan(kk, Eigen::AlignedBox3d(Eigen::Vector3d(0, -0.3, 0),
+                                                     Eigen::Vector3d(0.75, 0.3, 0.225)))
+                  .scan_id();
           auto next = std::chrono::steady_clock::now();
           for (const robot::UploadFrame& f : robot_frames) {
             std::this_thread::sleep_until(next);
@@ -218,9 +219,10 @@ int main(int argc, char** argv) {
   const auto pct = [&](double p) {
     return all.empty() ? 0.0 : all[std::min(all.size() - 1, size_t(p * (all.size() - 1) + 0.5))];
   };
-  std::printf("load: %d robots x %d frames (640 x 480 JPEG, one per call, %.0f fps each) while "
-              "%d jobs train, %.1f s\n",
-              load_robots, load_frames, load_fps, load_jobs, load_s);
+  std::printf(
+      "load: %d robots x %d frames (640 x 480 JPEG, one per call, %.0f fps each) while "
+      "%d jobs train, %.1f s\n",
+      load_robots, load_frames, load_fps, load_jobs, load_s);
   for (size_t j = 0; j < job_states.size(); ++j)
     std::printf("load: job %zu was %s when the uploads ended\n", j, job_states[j].c_str());
   std::printf("load: acknowledgement latency ms p50 %.1f p99 %.1f max %.1f (%zu frames)\n",

@@ -231,11 +231,15 @@ pb::Job JobScheduler::cancel(const std::string& job_id) {
   return withPosition(live->job);
 }
 
+std::string JobScheduler::activeJobOf(const std::string& scan_id) const {
+  for (const auto& [id, live] : live_)
+    if (live->job.scan_id() == scan_id && active(live->job.state())) return id;
+  return "";
+}
+
 bool JobScheduler::hasActiveJob(const std::string& scan_id) const {
   std::lock_guard lock(mutex_);
-  for (const auto& [id, live] : live_)
-    if (live->job.scan_id() == scan_id && active(live->job.state())) return true;
-  return false;
+  return !activeJobOf(scan_id).empty();
 }
 
 void JobScheduler::deleteScan(const std::string& scan_id) {
@@ -243,10 +247,9 @@ void JobScheduler::deleteScan(const std::string& scan_id) {
   // Under the scheduler's lock, which submit holds while it records a job: the check and the
   // delete are one step against any start of the same scan.
   std::lock_guard lock(mutex_);
-  for (const auto& [id, live] : live_)
-    if (live->job.scan_id() == scan_id && active(live->job.state()))
-      throw ServiceError(Code::kFailedPrecondition, "scan_id: " + scan_id + " has job " + id +
-                                                        " queued or running; cancel it first");
+  if (const std::string id = activeJobOf(scan_id); !id.empty())
+    throw ServiceError(Code::kFailedPrecondition, "scan_id: " + scan_id + " has job " + id +
+                                                      " queued or running; cancel it first");
   store_.deleteScan(scan_id);
 }
 

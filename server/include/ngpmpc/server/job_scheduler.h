@@ -74,8 +74,9 @@ class JobScheduler {
   };
   void workerLoop();
   void run(const std::string& job_id);
-  void changed();                                  // with mutex_ held
-  pb::Job withPosition(const pb::Job& job) const;  // with mutex_ held
+  void changed();                                             // with mutex_ held
+  pb::Job withPosition(const pb::Job& job) const;             // with mutex_ held
+  std::string activeJobOf(const std::string& scan_id) const;  // with mutex_ held; "" if none
 
   FrameStore& store_;
   SchedulerOptions options_;
