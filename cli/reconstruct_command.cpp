@@ -42,6 +42,15 @@ Runner addReconstructCommand(CLI::App& app) {
                   "hold out every n-th frame for PSNR (0: train on all)")
       ->check(CLI::Range(0, 1000))
       ->capture_default_str();
+  cmd->add_option("--downscale", a->o.downscale,
+                  "read the images reduced by this factor (0: only as far as needed to fit "
+                  "--frame-memory-mib)")
+      ->check(CLI::Range(0, 64))
+      ->capture_default_str();
+  cmd->add_option_function<uint64_t>(
+         "--frame-memory-mib", [a](uint64_t mib) { a->o.frame_memory_bytes = mib << 20; },
+         "budget of the decoded frames with --downscale 0 (default 1024)")
+      ->check(CLI::Range(uint64_t(16), uint64_t(1) << 20));
   cmd->add_option("--save-field", a->save_field,
                   "also save the trained density grid and refined poses in this folder "
                   "(density.esdf, poses.json), to score extraction variants without training");

@@ -12,6 +12,7 @@ target_link_libraries(ngpmpc_service
   PUBLIC ngpmpc_recon ngpmpc_common ngpmpc_proto gRPC::grpc++
   PRIVATE ngpmpc_reflection_proto OpenSSL::Crypto SQLite::SQLite3 ZLIB::ZLIB spdlog::spdlog opencv_imgcodecs)
 ngpmpc_target_defaults(ngpmpc_service)
+target_compile_definitions(ngpmpc_service PRIVATE NGPMPC_VERSION="${PROJECT_VERSION}")
 if(NGPMPC_FAULT_INJECTION)
   target_compile_definitions(ngpmpc_service PRIVATE NGPMPC_FAULT_INJECTION=1)
 endif()

@@ -893,8 +893,64 @@ TEST_F(ServiceTest, AnOpenListenAddressNeedsTlsAndATokenOrInsecure) {
   auto insecure = start("open_insecure", {"--insecure"});
   ASSERT_TRUE(fs::exists(kOut / "open_insecure.port")) << insecure->log();
   EXPECT_NE(insecure->log().find("event=insecure_listen"), std::string::npos) << insecure->log();
+  // The warning is in the server's details too, for whoever connects later.
+  int port = 0;
+  std::ifstream(kOut / "open_insecure.port") >> port;
+  ClientOptions o;
+  o.target = "127.0.0.1:" + std::to_string(port);
+  ReconstructionClient client(o);
+  client.waitUntilServing(10);
+  const rpb::ServerInfo info = client.serverInfo();
+  EXPECT_TRUE(info.insecure());
+  EXPECT_FALSE(info.loopback_only());
+  EXPECT_FALSE(info.tls());
+  EXPECT_FALSE(info.token_required());
+  ASSERT_EQ(info.warnings_size(), 1);
+  EXPECT_NE(info.warnings(0).find("--insecure: other machines can reach 0.0.0.0:0 in plaintext "
+                                  "without a token"),
+            std::string::npos)
+      << info.warnings(0);
+  // ngpmpc-robot server-info prints it and warns.
+  const fs::path log = kOut / "open_insecure_info.log";
+  const std::string cmd = std::string(NGPMPC_ROBOT) + " server-info --server " + o.target + " > " +
+                          log.string() + " 2>&1";
+  ASSERT_EQ(std::system(cmd.c_str()), 0) << readFile(log);
+  const std::string printed = readFile(log);
+  EXPECT_NE(printed.find("\"insecure\": true"), std::string::npos) << printed;
+  EXPECT_NE(printed.find("warning"), std::string::npos) << printed;
+  EXPECT_NE(printed.find("\"max_streams\": 32"), std::string::npos) << printed;
   insecure->signal(SIGTERM);
   EXPECT_EQ(insecure->wait(20), 0);
+}
+
+// GetServerInfo: the version, how the server is secured and its limits as configured; behind
+// the token like the rest of the service.
+TEST_F(ServiceTest, ServerInfoReportsSecurityLimitsAndStore) {
+  const std::string token = "0123456789abcdef-info";
+  const fs::path token_file = kOut / "info.token";
+  std::ofstream(token_file) << token << "\n";
+  Server server(freshDataDir("info"), {"--token-file", token_file.string(), "--max-streams", "7",
+                                       "--max-queued-jobs", "5", "--max-job-memory", "3145728000"});
+  ReconstructionClient anonymous(optionsFor(server));
+  anonymous.waitUntilServing(10);
+  try {
+    anonymous.serverInfo();
+    ADD_FAILURE() << "GetServerInfo without the token succeeded";
+  } catch (const RpcError& e) {
+    EXPECT_EQ(e.code(), grpc::StatusCode::UNAUTHENTICATED) << e.what();
+  }
+  ReconstructionClient client(optionsFor(server, token));
+  const rpb::ServerInfo info = client.serverInfo();
+  EXPECT_FALSE(info.version().empty());
+  EXPECT_TRUE(info.loopback_only());
+  EXPECT_TRUE(info.token_required());
+  EXPECT_FALSE(info.insecure());
+  EXPECT_EQ(info.warnings_size(), 0);
+  EXPECT_EQ(info.limits().max_streams(), 7u);
+  EXPECT_EQ(info.limits().max_queued_jobs(), 5u);
+  EXPECT_EQ(info.limits().max_job_memory_bytes(), 3000ull << 20);
+  EXPECT_GT(info.free_bytes(), 0u);
+  EXPECT_EQ(info.scans(), 0u);
 }
 
 // Streaming calls are capped (--max-streams) and an upload that sends nothing is closed after

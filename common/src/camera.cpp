@@ -32,6 +32,19 @@ CameraIntrinsics CameraIntrinsics::fromFov(int width, int height, double hfov_de
   return k;
 }
 
+CameraIntrinsics CameraIntrinsics::downscaled(int factor) const {
+  CameraIntrinsics k = *this;
+  k.width = width / factor;
+  k.height = height / factor;
+  // The pixel convention puts (0, 0) at the image's corner, so a block average is an exact
+  // scaling by 1 / factor with no half-pixel shift.
+  k.fx /= factor;
+  k.fy /= factor;
+  k.cx /= factor;
+  k.cy /= factor;
+  return k;
+}
+
 Eigen::Vector2d CameraIntrinsics::project(const Eigen::Vector3d& p) const {
   const double x = p.x() / p.z(), y = p.y() / p.z();
   double xd = x, yd = y;

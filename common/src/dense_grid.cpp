@@ -135,28 +135,32 @@ void writeDenseGrid(const std::filesystem::path& path, const DenseGrid& grid) {
 DenseGrid readDenseGrid(const std::filesystem::path& path) {
   std::ifstream in(path, std::ios::binary);
   if (!in) throw std::runtime_error(path.string() + ": cannot open");
+  return readDenseGrid(in, path.string());
+}
+
+DenseGrid readDenseGrid(std::istream& in, const std::string& source) {
   char magic[8];
   in.read(magic, sizeof(magic));
   if (!in || std::memcmp(magic, kMagic, sizeof(kMagic)) != 0)
-    throw std::runtime_error(path.string() + ": not a dense ESDF file (magic must be NGPESDF1)");
+    throw std::runtime_error(source + ": not a dense ESDF file (magic must be NGPESDF1)");
   int32_t dims[3];
   GridSpec spec;
   in.read(reinterpret_cast<char*>(dims), sizeof(dims));
   in.read(reinterpret_cast<char*>(spec.origin_m.data()), 3 * sizeof(double));
   in.read(reinterpret_cast<char*>(spec.voxel_size_m.data()), 3 * sizeof(double));
-  if (!in) throw std::runtime_error(path.string() + ": truncated header");
+  if (!in) throw std::runtime_error(source + ": truncated header");
   spec.dims = Eigen::Vector3i(dims[0], dims[1], dims[2]);
   if (const std::string err = spec.validate(); !err.empty())
-    throw std::runtime_error(path.string() + ": " + err);
+    throw std::runtime_error(source + ": " + err);
   DenseGrid grid(spec);
   in.read(reinterpret_cast<char*>(grid.values().data()),
           std::streamsize(grid.values().size() * sizeof(float)));
   if (!in)
-    throw std::runtime_error(path.string() + ": truncated data (expected " +
-                             std::to_string(spec.size()) + " float32 values)");
+    throw std::runtime_error(source + ": truncated data (expected " + std::to_string(spec.size()) +
+                             " float32 values)");
   for (size_t n = 0; n < grid.values().size(); ++n) {
     if (!std::isfinite(grid.values()[n]))
-      throw std::runtime_error(path.string() + ": value " + std::to_string(n) +
+      throw std::runtime_error(source + ": value " + std::to_string(n) +
                                " is not finite (an ESDF holds finite distances only)");
   }
   return grid;

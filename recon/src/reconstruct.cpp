@@ -87,16 +87,28 @@ std::string MemoryEstimate::describe() const {
          ", ESDF of " + std::to_string(esdf_values) + " values " + gib(esdf_bytes) + ")";
 }
 
+int frameDownscale(const ReconstructOptions& o, size_t frames, int width, int height) {
+  if (o.downscale > 0) return o.downscale;
+  int factor = 1;
+  const auto bytes = [&](int f) { return double(frames) * (width / f) * (height / f) * 3; };
+  while (bytes(factor) > double(o.frame_memory_bytes) && width / (factor + 1) >= 8 &&
+         height / (factor + 1) >= 8)
+    ++factor;
+  return factor;
+}
+
 MemoryEstimate estimateMemory(const ReconstructOptions& o, const Eigen::AlignedBox3d& workspace,
                               size_t frames, int width, int height) {
   // Measured (reconstruct.h): 1 GiB of trainer at the default 16 levels x 2^19 x 2 features,
-  // scaling with the table; 1.1 bytes per decoded byte of frames; 12 bytes per density voxel and
-  // per ESDF value (the grids and the work arrays of the stages beside them).
+  // scaling with the table; 1.25 bytes per decoded byte of frames (the views and the work arrays
+  // of their size); 12 bytes per density voxel and per ESDF value (the grids and the work arrays
+  // of the stages beside them).
   MemoryEstimate m;
   const HashEncodingConfig& h = o.trainer.hash;
   const double table = double(h.levels) * double(1ull << h.log2_table_size) * h.features_per_level;
   m.trainer_bytes = uint64_t(double(1ull << 30) * table / (16.0 * (1 << 19) * 2));
-  m.frames_bytes = uint64_t(1.1 * double(frames) * width * height * 3);
+  const int f = frameDownscale(o, frames, width, height);
+  m.frames_bytes = uint64_t(1.25 * double(frames) * (width / f) * (height / f) * 3);
   const GridSpec esdf = esdfGridSpec(o, workspace);
   const GridSpec density = densityGridSpec(esdf, workspace, o.extraction);
   m.density_voxels = uint64_t(density.dims.x()) * density.dims.y() * density.dims.z();
@@ -123,7 +135,17 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
                              ": no workspace: pass --workspace or add ngpmpc.workspace");
   if (!(workspace->sizes().array() > 0).all())
     throw std::runtime_error("workspace: max must exceed min on every axis");
-  TrainingData all = loadTrainingData(transforms_json, dataset);
+  const CameraIntrinsics& full = dataset.intrinsics;
+  const int downscale = frameDownscale(o, dataset.frames.size(), full.width, full.height);
+  if (downscale > 1)
+    std::fprintf(
+        stderr, "frames: %zu images of %dx%d read at 1/%d (%dx%d)%s\n", dataset.frames.size(),
+        full.width, full.height, downscale, full.width / downscale, full.height / downscale,
+        o.downscale > 0
+            ? " as asked (--downscale)"
+            : (" to fit the frame budget of " + std::to_string(o.frame_memory_bytes >> 20) + " MiB")
+                  .c_str());
+  TrainingData all = loadTrainingData(transforms_json, dataset, downscale);
   TrainingData train{all.intrinsics, {}};
   std::vector<TrainingView> held_out;
   const int every = o.holdout_every;
@@ -136,13 +158,16 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
   // Before the minutes of training: a job that cannot fit this machine is an error now, with
   // the part that does not fit, not a swap storm or an OOM kill at the extraction.
   const MemoryEstimate memory =
-      estimateMemory(o, *workspace, all.views.size(), all.intrinsics.width, all.intrinsics.height);
+      estimateMemory(o, *workspace, dataset.frames.size(), full.width, full.height);
   const uint64_t physical = uint64_t(::sysconf(_SC_PHYS_PAGES)) * uint64_t(::sysconf(_SC_PAGESIZE));
   if (memory.total() > physical)
-    throw std::runtime_error("memory: the reconstruction would need about " + memory.describe() +
-                             ", more than this machine's " + std::to_string(physical >> 20) +
-                             " MiB; use a coarser --mesh-voxel or --esdf-voxel");
+    throw std::runtime_error(
+        "memory: the reconstruction would need about " + memory.describe() +
+        ", more than this machine's " + std::to_string(physical >> 20) +
+        " MiB; use a coarser --mesh-voxel or --esdf-voxel, or a larger --downscale");
   report["memory_estimate_bytes"] = memory.total();
+  report["downscale"] = downscale;
+  report["image_size"] = {all.intrinsics.width, all.intrinsics.height};
   std::filesystem::create_directories(out_dir);
 
   // Train.

@@ -2,6 +2,8 @@
 
 #include <gtest/gtest.h>
 #include <tbb/global_control.h>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 
 #include <algorithm>
 #include <cmath>
@@ -11,6 +13,7 @@
 #include "mlp_gemm.h"
 #include "ngp_test_util.h"
 #include "ngpmpc/recon/ngp_model.h"
+#include "ngpmpc/recon/reconstruct.h"
 #include "ngpmpc/recon/trainer.h"
 
 namespace ngpmpc::recon {
@@ -589,6 +592,110 @@ TEST_F(BadDataset, UnsupportedCameraModel) {
 
 TEST_F(BadDataset, GoodDatasetLoads) {
   EXPECT_EQ(loadError([](nlohmann::json&) {}), "");
+}
+
+// --- reading frames reduced ---------------------------------------------------------------------
+
+TEST(CameraIntrinsics, DownscaledProjectsEveryPointToTheReducedPixel) {
+  CameraIntrinsics k = CameraIntrinsics::fromFov(641, 479, 70);
+  k.cx = 300.2;
+  k.k1 = -0.12;
+  k.k2 = 0.03;
+  const CameraIntrinsics r = k.downscaled(3);
+  EXPECT_EQ(r.width, 213);  // the partial last block is dropped
+  EXPECT_EQ(r.height, 159);
+  EXPECT_EQ(r.k1, k.k1);
+  for (const Eigen::Vector3d& p : {Eigen::Vector3d(0.1, -0.05, 0.7), Eigen::Vector3d(-0.3, 0.2, 1)})
+    EXPECT_LT((r.project(p) - k.project(p) / 3).norm(), 1e-9);
+}
+
+// The budget picks the smallest factor that fits; an explicit factor is kept as given.
+TEST(FrameDownscale, SmallestFactorWithinTheBudget) {
+  ReconstructOptions o;
+  EXPECT_EQ(frameDownscale(o, 120, 640, 480), 1);    // 0.1 GiB: full size
+  EXPECT_EQ(frameDownscale(o, 300, 3840, 2160), 3);  // 7 GiB at full size, 1.9 at 1/2
+  o.frame_memory_bytes = 1 << 20;
+  EXPECT_EQ(frameDownscale(o, 10000, 64, 48), 6);  // over budget still; 1/7 leaves 6 rows
+  o.downscale = 2;
+  EXPECT_EQ(frameDownscale(o, 300, 3840, 2160), 2);
+  // The memory estimate counts the frames at the reduced size.
+  o.downscale = 0;
+  o.frame_memory_bytes = 1ull << 30;
+  const Eigen::AlignedBox3d box(Eigen::Vector3d(0, 0, 0), Eigen::Vector3d(0.3, 0.3, 0.2));
+  EXPECT_LT(estimateMemory(o, box, 300, 3840, 2160).frames_bytes, 1.25 * (1ull << 30) + 1);
+}
+
+class ReducedFrames : public BadDataset {
+ protected:
+  // The scan's images re-encoded as JPEG (the libjpeg reduced-decode path) in a copy of
+  // transforms.json.
+  std::filesystem::path jpegCopy() {
+    nlohmann::json j = original_;
+    for (auto& f : j["frames"]) {
+      const std::string png = f["file_path"];
+      const std::string jpg = png.substr(0, png.size() - 4) + ".jpg";
+      cv::imwrite((scan_.parent_path() / jpg).string(),
+                  cv::imread((scan_.parent_path() / png).string(), cv::IMREAD_COLOR),
+                  {cv::IMWRITE_JPEG_QUALITY, 98});
+      f["file_path"] = jpg;
+    }
+    const auto path = scan_.parent_path() / "jpeg.json";
+    std::ofstream(path) << j.dump();
+    return path;
+  }
+  // Mean absolute difference (8-bit levels) between a reduced view and the full view averaged
+  // over factor x factor blocks.
+  static double blockError(const cv::Mat& full, const cv::Mat& reduced, int factor) {
+    cv::Mat want;
+    cv::resize(full(cv::Rect(0, 0, reduced.cols * factor, reduced.rows * factor)), want,
+               reduced.size(), 0, 0, cv::INTER_AREA);
+    cv::Mat diff;
+    cv::absdiff(want, reduced, diff);
+    const cv::Scalar m = cv::mean(diff);
+    return (m[0] + m[1] + m[2]) / 3;
+  }
+};
+
+TEST_F(ReducedFrames, PngAndJpegAreReadAsBlockAveragesWithTheirIntrinsics) {
+  for (const std::filesystem::path& path : {scan_, jpegCopy()}) {
+    const ScanDataset d = readTransformsJson(path);
+    const TrainingData full = loadTrainingData(path, d);
+    const TrainingData half = loadTrainingData(path, d, 2);
+    EXPECT_EQ(half.intrinsics.width, 16) << path;
+    EXPECT_EQ(half.intrinsics.height, 12);
+    EXPECT_DOUBLE_EQ(half.intrinsics.fx, full.intrinsics.fx / 2);
+    EXPECT_DOUBLE_EQ(half.intrinsics.cy, full.intrinsics.cy / 2);
+    ASSERT_EQ(half.views.size(), full.views.size());
+    for (size_t n = 0; n < full.views.size(); ++n) {
+      EXPECT_EQ(half.views[n].rgb.size(), cv::Size(16, 12));
+      EXPECT_EQ(half.views[n].rgb.type(), CV_8UC3);
+      // PNG: the same block average; JPEG: libjpeg's scaled DCT, within a few levels of it.
+      EXPECT_LT(blockError(full.views[n].rgb, half.views[n].rgb, 2), 4.0) << path << " " << n;
+    }
+  }
+}
+
+TEST_F(ReducedFrames, SizeAndFactorErrorsNameTheFieldAndTheLimit) {
+  const std::filesystem::path jpeg = jpegCopy();
+  nlohmann::json j = nlohmann::json::parse(std::ifstream(jpeg));
+  j["w"] = 40;  // the JPEG header says 32: refused before decoding at the reduced size
+  const auto edited = scan_.parent_path() / "jpeg_w40.json";
+  std::ofstream(edited) << j.dump();
+  try {
+    loadTrainingData(edited, readTransformsJson(edited), 2);
+    ADD_FAILURE() << "a 32x24 JPEG loaded as 40x24";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("image is 32x24 but the intrinsics (w, h) say 40x24"),
+              std::string::npos)
+        << e.what();
+  }
+  try {
+    loadTrainingData(scan_, readTransformsJson(scan_), 4);  // 8 x 6 pixels
+    ADD_FAILURE() << "a factor leaving 8 x 6 pixels was accepted";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("downscale: 4"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("8 x 8"), std::string::npos) << e.what();
+  }
 }
 
 }  // namespace

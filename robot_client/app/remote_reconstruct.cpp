@@ -2,6 +2,7 @@
 // server, with resume after a dropped connection or a server restart, then the job followed to
 // its end and its ESDF and mesh written locally.
 
+#include <google/protobuf/util/json_util.h>
 #include <spdlog/spdlog.h>
 
 #include <CLI/CLI.hpp>
@@ -11,6 +12,8 @@
 #include "ngpmpc/common/dense_grid.h"
 #include "ngpmpc/robot/reconstruction_client.h"
 #include "remote_reconstruct.h"
+
+#include <google/protobuf/util/json_util.h>
 
 namespace ngpmpc::robot {
 
@@ -86,6 +89,27 @@ rpb::Job reconstructOnServer(ReconstructionClient& client, const std::string& sc
   return done;
 }
 
+std::function<int()> addServerInfoCommand(CLI::App& app) {
+  CLI::App* cmd = app.add_subcommand(
+      "server-info", "print ngpmpc-server's version, security, limits and store use as JSON");
+  auto server = std::make_shared<ServerArgs>();
+  server->add(cmd);
+  return [cmd, server]() -> int {
+    if (!cmd->parsed()) return -1;
+    ReconstructionClient client(server->resolve());
+    const rpb::ServerInfo info = client.serverInfo();
+    for (const std::string& w : info.warnings()) spdlog::warn("server: {}", w);
+    std::string json;
+    google::protobuf::util::JsonPrintOptions o;
+    o.add_whitespace = true;
+    o.always_print_primitive_fields = true;
+    o.preserve_proto_field_names = true;
+    (void)google::protobuf::util::MessageToJsonString(info, &json, o);
+    std::printf("%s", json.c_str());
+    return 0;
+  };
+}
+
 std::function<int()> addRemoteReconstructCommand(CLI::App& app) {
   CLI::App* cmd = app.add_subcommand(
       "reconstruct", "upload a scan folder to ngpmpc-server, reconstruct, fetch ESDF and mesh");
@@ -112,6 +136,11 @@ std::function<int()> addRemoteReconstructCommand(CLI::App& app) {
     const ClientOptions options = a->server.resolve();
     ReconstructionClient client(options);
     client.waitUntilServing(a->retry_s);
+    try {
+      for (const std::string& w : client.serverInfo().warnings()) spdlog::warn("server: {}", w);
+    } catch (const RpcError& e) {
+      if (e.code() != grpc::StatusCode::UNIMPLEMENTED) throw;  // a server before GetServerInfo
+    }
     CameraIntrinsics k;
     Eigen::AlignedBox3d workspace;
     const std::vector<UploadFrame> frames =

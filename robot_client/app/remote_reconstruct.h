@@ -40,6 +40,8 @@ rpb::Job reconstructOnServer(ReconstructionClient& client, const std::string& sc
 
 /// Adds `reconstruct`; the returned runner returns -1 when that subcommand was not chosen.
 std::function<int()> addRemoteReconstructCommand(CLI::App& app);
+/// `ngpmpc-robot server-info`: the server's GetServerInfo as JSON on standard output.
+std::function<int()> addServerInfoCommand(CLI::App& app);
 /// Adds `calibrate-hand-eye`; the runner returns -1 when it was not chosen.
 std::function<int()> addCalibrateCommand(CLI::App& app);
 /// Adds `scan` and `run`; the runner returns -1 when neither was chosen.

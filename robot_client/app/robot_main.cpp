@@ -65,6 +65,7 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   CLI::App* reach = app.add_subcommand("reach", "move the tool to a pose over the joint bus");
   const auto run_reconstruct = ngpmpc::robot::addRemoteReconstructCommand(app);
+  const auto run_server_info = ngpmpc::robot::addServerInfoCommand(app);
   const auto run_scan = ngpmpc::robot::addScanCommands(app);
   const auto run_calibrate = ngpmpc::robot::addCalibrateCommand(app);
   std::string bus_spec, esdf, goal_text, json_out;
@@ -142,6 +143,7 @@ int main(int argc, char** argv) {
   }
   try {
     if (const int rc = run_reconstruct(); rc >= 0) return rc;
+    if (const int rc = run_server_info(); rc >= 0) return rc;
     if (const int rc = run_scan(); rc >= 0) return rc;
     if (const int rc = run_calibrate(); rc >= 0) return rc;
     const std::vector<double> g = ngpmpc::parseNumberList(goal_text, "--goal");

@@ -175,6 +175,11 @@ std::vector<rpb::Scan> ReconstructionClient::listScans() {
   return scans;
 }
 
+rpb::ServerInfo ReconstructionClient::serverInfo() {
+  return unary("GetServerInfo", &rpb::Reconstruction::Stub::GetServerInfo,
+               rpb::GetServerInfoRequest());
+}
+
 void ReconstructionClient::deleteScan(const std::string& scan_id) {
   rpb::DeleteScanRequest r;
   r.set_scan_id(scan_id);

@@ -93,6 +93,7 @@ recon::ReconstructOptions JobScheduler::resolve(const pb::JobOptions& o) const {
   if (o.no_pose_refinement()) r.trainer.refine_poses = false;
   if (o.holdout_every() < 0) r.holdout_every = 0;
   if (o.holdout_every() > 0) r.holdout_every = o.holdout_every();
+  if (o.downscale() > 0) r.downscale = int(o.downscale());
   return r;
 }
 
@@ -127,9 +128,15 @@ pb::Job JobScheduler::submit(const std::string& scan_id, const pb::JobOptions& o
     invalid("options.esdf_padding_m: needs options.esdf_voxel_m");
   if (o.holdout_every() < -1 || o.holdout_every() > 1000)
     invalid("options.holdout_every: must be in [-1, 1000]");
+  if (o.downscale() > 64) invalid("options.downscale: must be in [0, 64]");
   if (o.unobserved() < 0 || o.unobserved() > pb::UNOBSERVED_FREE)
     invalid("options.unobserved: unknown policy " + std::to_string(o.unobserved()));
   const pb::Scan scan = store_.getScan(scan_id, false);
+  if (const uint32_t d = o.downscale();
+      d > 0 && (scan.intrinsics().width() / d < 8 || scan.intrinsics().height() / d < 8))
+    invalid("options.downscale: " + std::to_string(d) + " leaves fewer than 8 x 8 pixels of the " +
+            std::to_string(scan.intrinsics().width()) + "x" +
+            std::to_string(scan.intrinsics().height()) + " frames");
   if (o.esdf_voxel_m() > 0) {
     uint64_t values = 1;
     const pb::Box& w = scan.workspace();
@@ -158,7 +165,8 @@ pb::Job JobScheduler::submit(const std::string& scan_id, const pb::JobOptions& o
       throw ServiceError(Code::kResourceExhausted,
                          "options: the job would need about " + need.describe() +
                              ", the limit is " + std::to_string(limit >> 20) +
-                             " MiB (max_job_memory); use a coarser mesh_voxel_m or esdf_voxel_m");
+                             " MiB (max_job_memory); use a coarser mesh_voxel_m or esdf_voxel_m, "
+                             "or a larger downscale");
   }
   resolved_options.set_iterations(uint32_t(resolved.trainer.iterations));
 

@@ -13,6 +13,7 @@
 #include <fstream>
 #include <map>
 #include <optional>
+#include <sstream>
 #include <thread>
 
 #include "ngpmpc/common/dense_grid.h"
@@ -117,10 +118,22 @@ std::string ServerConfig::validate() const {
   return "";
 }
 
+std::vector<std::string> ServerConfig::exposureWarnings() const {
+  if (isLoopbackAddress(listen) || (!tls_cert_file.empty() && !tokens.empty())) return {};
+  std::string w = "--insecure: other machines can reach " + listen;
+  if (tls_cert_file.empty()) w += " in plaintext";
+  if (tokens.empty()) w += " without a token (anyone may list, download and delete scans)";
+  return {w};
+}
+
 class ReconstructionServer::Service final : public pb::Reconstruction::Service {
  public:
   Service(FrameStore& store, JobScheduler& scheduler, const ServerConfig& config)
-      : store_(store), scheduler_(scheduler), config_(config), reaper_([this] { reapIdle(); }) {}
+      : store_(store),
+        scheduler_(scheduler),
+        config_(config),
+        started_(std::chrono::steady_clock::now()),
+        reaper_([this] { reapIdle(); }) {}
   ~Service() override {
     {
       std::lock_guard lock(idle_mutex_);
@@ -288,8 +301,9 @@ class ReconstructionServer::Service final : public pb::Reconstruction::Service {
     return handle(c, "GetEsdf", [&] {
       const uint32_t chunk = chunkBytes(r->chunk_bytes());
       checkSucceeded(r->job_id());
-      store_.readResult(r->job_id(), "esdf.esdf");  // DATA_LOSS unless as written
-      const DenseGrid grid = readDenseGrid(store_.jobResultDir(r->job_id()) / "esdf.esdf");
+      // Read once: checked against the manifest (DATA_LOSS unless as written), then parsed.
+      std::istringstream bytes(store_.readResult(r->job_id(), "esdf.esdf"));
+      const DenseGrid grid = readDenseGrid(bytes, "esdf.esdf of job " + r->job_id());
       const GridSpec& g = grid.spec();
       const std::string_view all(reinterpret_cast<const char*>(grid.values().data()),
                                  grid.values().size() * sizeof(float));
@@ -323,6 +337,38 @@ class ReconstructionServer::Service final : public pb::Reconstruction::Service {
   grpc::Status GetMesh(grpc::ServerContext* c, const pb::GetResultRequest* r,
                        grpc::ServerWriter<pb::FileChunk>* writer) override {
     return handle(c, "GetMesh", [&] { sendFile(c, *r, "mesh.ply", writer); });
+  }
+
+  grpc::Status GetServerInfo(grpc::ServerContext* c, const pb::GetServerInfoRequest*,
+                             pb::ServerInfo* out) override {
+    return handle(c, "GetServerInfo", [&] {
+      out->set_version(NGPMPC_VERSION);
+      out->set_tls(!config_.tls_cert_file.empty());
+      out->set_mutual_tls(!config_.tls_client_ca_file.empty());
+      out->set_token_required(!config_.tokens.empty());
+      out->set_loopback_only(isLoopbackAddress(config_.listen));
+      out->set_insecure(config_.insecure && !out->loopback_only() &&
+                        (!out->tls() || !out->token_required()));
+      for (const std::string& w : config_.exposureWarnings()) out->add_warnings(w);
+      pb::ServerLimits& l = *out->mutable_limits();
+      const FrameLimits& f = store_.limits();
+      l.set_max_streams(uint32_t(config_.max_streams));
+      l.set_stream_idle_s(config_.stream_idle_s);
+      l.set_max_queued_jobs(uint32_t(config_.scheduler.max_queued_jobs));
+      l.set_max_scans(f.max_scans);
+      l.set_max_store_bytes(f.max_store_bytes);
+      l.set_min_free_bytes(f.min_free_bytes);
+      l.set_max_job_memory_bytes(scheduler_.maxJobMemory());
+      l.set_max_frame_bytes(f.max_frame_bytes);
+      l.set_max_frames_per_scan(f.max_frames_per_scan);
+      l.set_max_message_bytes(uint64_t(config_.max_message_bytes));
+      out->set_store_bytes(store_.storedBytes());
+      out->set_free_bytes(store_.freeBytes());
+      out->set_scans(uint32_t(store_.listScans().size()));
+      out->set_workers(uint32_t(config_.scheduler.workers));
+      out->set_uptime_s(
+          std::chrono::duration<double>(std::chrono::steady_clock::now() - started_).count());
+    });
   }
 
  private:
@@ -455,6 +501,7 @@ class ReconstructionServer::Service final : public pb::Reconstruction::Service {
   FrameStore& store_;
   JobScheduler& scheduler_;
   const ServerConfig& config_;
+  const std::chrono::steady_clock::time_point started_;
   std::atomic<int> streams_{0};
   mutable std::mutex idle_mutex_;
   std::condition_variable idle_cv_;
@@ -530,15 +577,9 @@ ReconstructionServer::ReconstructionServer(const ServerConfig& config) : config_
   spdlog::info("event=listening address={} port={} tls={} mutual_tls={} tokens={} reflection={}",
                config_.listen, port_, !config_.tls_cert_file.empty(),
                !config_.tls_client_ca_file.empty(), config_.tokens.size(), config_.reflection);
-  if (!isLoopbackAddress(config_.listen) &&
-      (config_.tls_cert_file.empty() || config_.tokens.empty()))
-    spdlog::warn(
-        "event=insecure_listen address={} tls={} tokens={} reason=\"--insecure: other machines "
-        "can reach this server{}{}\"",
-        config_.listen, !config_.tls_cert_file.empty(), config_.tokens.size(),
-        config_.tls_cert_file.empty() ? " in plaintext" : "",
-        config_.tokens.empty() ? " without a token (anyone may list, download and delete scans)"
-                               : "");
+  for (const std::string& w : config_.exposureWarnings())
+    spdlog::warn("event=insecure_listen address={} tls={} tokens={} reason=\"{}\"", config_.listen,
+                 !config_.tls_cert_file.empty(), config_.tokens.size(), w);
 }
 
 ReconstructionServer::~ReconstructionServer() { shutdown(); }

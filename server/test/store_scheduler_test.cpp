@@ -444,6 +444,12 @@ TEST_F(SchedulerTest, OptionsOutsideTheirRangesAreRefusedByFieldName) {
   o = {};
   o.set_holdout_every(-5);
   refused(o, "holdout_every");
+  o = {};
+  o.set_downscale(65);
+  refused(o, "downscale");
+  o = {};
+  o.set_downscale(store.getScan(scan_id, false).intrinsics().width() / 4);  // 4 pixels wide
+  refused(o, "downscale");
   EXPECT_TRUE(scheduler.list(scan_id).empty());
   EXPECT_EQ(store.getScan(scan_id, false).state(), pb::SCAN_OPEN);
 }

@@ -25,6 +25,11 @@ struct CameraIntrinsics {
 
   /// Intrinsics for a horizontal field of view in degrees, principal point at the centre.
   static CameraIntrinsics fromFov(int width, int height, double hfov_deg);
+  /// The same camera for its image reduced by an integer factor: each output pixel averages a
+  /// factor x factor block, the columns and rows past the last whole block are dropped, and the
+  /// focal lengths and principal point are divided by the factor (the distortion acts on
+  /// normalised coordinates and stays).
+  CameraIntrinsics downscaled(int factor) const;
 
   /// Pixel of a point in the (OpenCV) camera frame; z must be > 0.
   Eigen::Vector2d project(const Eigen::Vector3d& p_camera) const;

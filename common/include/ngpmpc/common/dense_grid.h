@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <cstdint>
 #include <filesystem>
+#include <iosfwd>
 #include <limits>
 #include <string>
 #include <vector>
@@ -72,6 +73,8 @@ class DenseGrid {
 void writeDenseGrid(const std::filesystem::path& path, const DenseGrid& grid);
 /// Throws std::runtime_error naming the file and the field on a malformed file.
 DenseGrid readDenseGrid(const std::filesystem::path& path);
+/// The same from a stream (bytes already in memory); `source` names it in the errors.
+DenseGrid readDenseGrid(std::istream& in, const std::string& source);
 
 /// The single-precision, unchecked form of DenseGrid::sample for hot loops: trilinear
 /// interpolation of `v` (dims `n`, z fastest) at the index coordinate (x, y, z), which the

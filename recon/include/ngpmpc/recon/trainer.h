@@ -91,9 +91,12 @@ struct TrainingData {
 };
 
 /// Reads and checks every image of a dataset (exists, decodes, 8-bit colour, the intrinsics'
-/// size); errors name the frame and the field.
+/// size); errors name the frame and the field. With downscale > 1 every image is reduced by
+/// that factor as it is read (CameraIntrinsics::downscaled; JPEG is decoded at the reduced size
+/// directly), so at most one frame is ever held at full size, and the returned intrinsics are
+/// the reduced ones.
 TrainingData loadTrainingData(const std::filesystem::path& transforms_json,
-                              const ScanDataset& dataset);
+                              const ScanDataset& dataset, int downscale = 1);
 
 /// The box the model spends its resolution on: a cube around the workspace with a margin.
 struct SceneBox {

@@ -78,6 +78,8 @@ class ReconstructionClient {
   rpb::Scan getScan(const std::string& scan_id);
   std::vector<rpb::Scan> listScans();
   void deleteScan(const std::string& scan_id);
+  /// The server's version, security (with its exposure warnings), limits and store use.
+  rpb::ServerInfo serverInfo();
 
   /// Sends frames[from..] in one stream; every acknowledgement calls on_ack. Frames that
   /// GetScan lists with the same CRC are skipped. Throws RpcError on the first refusal or when

@@ -34,6 +34,10 @@ struct ServerConfig {
   /// An upload stream that sends nothing for this long is closed (what it stored stays).
   double stream_idle_s = 120;
   std::string validate() const;
+  /// What an operator should know about how this server is exposed (an --insecure listen:
+  /// plaintext, no token); empty when it is reachable only from this machine or fully secured.
+  /// Logged at start and served by GetServerInfo.
+  std::vector<std::string> exposureWarnings() const;
 };
 
 /// "authorization: Bearer <token>": the SHA-256 digest of the sent token compared in constant
