@@ -55,12 +55,6 @@ void apply(recon::ExtractionOptions* o, const std::string& settings) {
   }
 }
 
-json readJson(const fs::path& p) {
-  std::ifstream in(p);
-  if (!in) throw std::runtime_error(p.string() + ": missing (run eval-suite first)");
-  return json::parse(in);
-}
-
 }  // namespace
 
 Runner addAblateCommand(CLI::App& app) {
@@ -110,7 +104,7 @@ Runner addAblateCommand(CLI::App& app) {
     json rows = json::array();
     for (uint32_t seed : sim::parseSeedList(a->seeds)) {
       const fs::path dir = root / ("seed-" + std::to_string(seed));
-      const json report = readJson(dir / "recon" / "report.json");
+      const json report = readJsonFile(dir / "recon" / "report.json", "run eval-suite first");
       const sim::Scene scene = sim::loadScene(dir / "scene" / "scene.json");
       const ScanDataset scan = readTransformsJson(dir / "scan" / "transforms.json");
       DenseGrid density;

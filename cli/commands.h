@@ -5,6 +5,8 @@
 #include <CLI/CLI.hpp>
 #include <filesystem>
 #include <functional>
+#include <nlohmann/json.hpp>
+#include <string>
 
 namespace ngpmpc::cli {
 
@@ -25,5 +27,9 @@ Runner addAblateCommand(CLI::App& app);
 
 /// The YCB meshes of the shared data folder beside the source tree.
 std::filesystem::path defaultYcbDir();
+
+/// A JSON file of an earlier step; errors name the file (and `missing_hint` when it is absent).
+nlohmann::json readJsonFile(const std::filesystem::path& path,
+                            const std::string& missing_hint = "");
 
 }  // namespace ngpmpc::cli

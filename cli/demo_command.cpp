@@ -273,7 +273,8 @@ Runner addDemoCommand(CLI::App& app) {
                                  "):\n" + tail(robot.log(), 15));
     }
     const double robot_s = since(t_robot);
-    const nlohmann::json run = nlohmann::json::parse(std::ifstream(out / "robot.json"));
+    const nlohmann::json run =
+        readJsonFile(out / "robot.json", "ngpmpc-robot run wrote no summary");
     bridge.stop(10);
     server.stop(30);
 

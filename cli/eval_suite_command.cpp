@@ -51,12 +51,6 @@ std::string readText(const fs::path& p) {
   return ss.str();
 }
 
-json readJson(const fs::path& p) {
-  std::ifstream in(p);
-  if (!in) throw std::runtime_error(p.string() + ": missing");
-  return json::parse(in);
-}
-
 void writeAtomically(const fs::path& p, const std::string& text) {
   const fs::path tmp = p.string() + ".tmp";
   {
@@ -250,13 +244,13 @@ Runner addEvalSuiteCommand(CLI::App& app) {
             withExtra({"eval-control", scene, esdf, "--json", (dir / "table2.json").string(),
                        "--pairs", std::to_string(a->pairs), "--seed", std::to_string(seeds[i])},
                       a->control_args));
-        const json t1 = readJson(dir / "table1.json"), t2 = readJson(dir / "table2.json");
-        const json report = readJson(dir / "recon" / "report.json");
+        const json t1 = readJsonFile(dir / "table1.json"), t2 = readJsonFile(dir / "table2.json");
+        const json report = readJsonFile(dir / "recon" / "report.json");
         for (const PaperRow& r : kPaperRow) s[r.metric] = t1[r.metric];
         for (const char* m : kControlMetrics) s[m] = t2[m];
         s["pairs"] = t2["runs"].size();
         s["reconstruct_s"] = report["timings"]["total_s"];
-        s["features"] = readJson(scene)["generator"]["features"];
+        s["features"] = readJsonFile(scene)["generator"]["features"];
         s["step_seconds"] = run.seconds();
       } catch (const std::exception& e) {
         ++failed;

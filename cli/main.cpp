@@ -3,12 +3,29 @@
 #include <tbb/global_control.h>
 
 #include <cstdio>
+#include <fstream>
 #include <memory>
 #include <stdexcept>
 #include <vector>
 
 #include "commands.h"
 #include "ngpmpc/common/progress.h"
+
+namespace ngpmpc::cli {
+
+nlohmann::json readJsonFile(const std::filesystem::path& path, const std::string& missing_hint) {
+  std::ifstream in(path);
+  if (!in)
+    throw std::runtime_error(path.string() + ": missing" +
+                             (missing_hint.empty() ? "" : " (" + missing_hint + ")"));
+  try {
+    return nlohmann::json::parse(in);
+  } catch (const nlohmann::json::exception& e) {
+    throw std::runtime_error(path.string() + ": not valid JSON (" + e.what() + ")");
+  }
+}
+
+}  // namespace ngpmpc::cli
 
 int main(int argc, char** argv) {
   std::setvbuf(stdout, nullptr, _IOLBF, 0);  // keep results and progress lines in order

@@ -213,6 +213,18 @@ TEST(Cli, EvalSuiteRunsResumesAndRedoesChangedSteps) {
   r = run("eval-suite --seeds 3-1 --out " + dir.string());
   EXPECT_EQ(r.status, 1);
   EXPECT_NE(r.output.find("\"3-1\" ends before it starts"), std::string::npos) << r.output;
+
+  // An ablation of a seed the suite never ran names the missing file and what makes it; a
+  // damaged report names the file.
+  r = run("ablate --suite " + dir.string() + " --seeds 4 --variants defaults");
+  EXPECT_EQ(r.status, 1);
+  EXPECT_NE(r.output.find("seed-4/recon/report.json: missing (run eval-suite first)"),
+            std::string::npos)
+      << r.output;
+  std::ofstream(dir / "seed-3" / "recon" / "report.json") << "{\"extraction\": ";
+  r = run("ablate --suite " + dir.string() + " --seeds 3 --variants defaults");
+  EXPECT_EQ(r.status, 1);
+  EXPECT_NE(r.output.find("report.json: not valid JSON"), std::string::npos) << r.output;
 }
 
 TEST(Cli, EveryCommandHasHelp) {

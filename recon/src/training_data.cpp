@@ -49,30 +49,26 @@ std::string sizeText(int w, int h) { return std::to_string(w) + "x" + std::to_st
 cv::Mat readReduced(const std::filesystem::path& path, const CameraIntrinsics& full,
                     const CameraIntrinsics& reduced, int factor, std::string& error) {
   const cv::Size want(reduced.width, reduced.height);
-  const auto sizeError = [&](cv::Size got) {
-    return "image is " + sizeText(got.width, got.height) + " but the intrinsics (w, h) say " +
-           sizeText(full.width, full.height);
-  };
   if (factor == 2 || factor == 4 || factor == 8) {
-    if (const std::optional<cv::Size> size = jpegSize(path)) {
-      if (*size != cv::Size(full.width, full.height)) {
-        error = sizeError(*size);
-        return cv::Mat(1, 1, CV_8UC3);
-      }
+    const std::optional<cv::Size> size = jpegSize(path);
+    if (size && *size == cv::Size(full.width, full.height)) {
       // libjpeg's scaled inverse DCT: the frame never exists at full size. Its output is the
       // ceiling of the full size over the factor; the partial last block is dropped as below.
       const int flag = factor == 2   ? cv::IMREAD_REDUCED_COLOR_2
                        : factor == 4 ? cv::IMREAD_REDUCED_COLOR_4
                                      : cv::IMREAD_REDUCED_COLOR_8;
       cv::Mat small = cv::imread(path.string(), flag);
-      if (small.empty() || small.cols < want.width || small.rows < want.height) return {};
-      return small(cv::Rect({0, 0}, want)).clone();
+      if (small.cols == (full.width + factor - 1) / factor &&
+          small.rows == (full.height + factor - 1) / factor)
+        return small(cv::Rect({0, 0}, want)).clone();
     }
+    // Another size in the header, or an EXIF rotation: the full decode names what it is.
   }
   cv::Mat bgr = cv::imread(path.string(), cv::IMREAD_COLOR);
   if (bgr.empty()) return bgr;
   if (bgr.cols != full.width || bgr.rows != full.height) {
-    error = sizeError(bgr.size());
+    error = "image is " + sizeText(bgr.cols, bgr.rows) + " but the intrinsics (w, h) say " +
+            sizeText(full.width, full.height);
     return bgr;
   }
   if (factor == 1) return bgr;

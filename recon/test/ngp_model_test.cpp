@@ -678,7 +678,7 @@ TEST_F(ReducedFrames, PngAndJpegAreReadAsBlockAveragesWithTheirIntrinsics) {
 TEST_F(ReducedFrames, SizeAndFactorErrorsNameTheFieldAndTheLimit) {
   const std::filesystem::path jpeg = jpegCopy();
   nlohmann::json j = nlohmann::json::parse(std::ifstream(jpeg));
-  j["w"] = 40;  // the JPEG header says 32: refused before decoding at the reduced size
+  j["w"] = 40;  // the JPEG header says 32: not read reduced, and the full decode names the size
   const auto edited = scan_.parent_path() / "jpeg_w40.json";
   std::ofstream(edited) << j.dump();
   try {
