@@ -441,7 +441,7 @@ class RoofFill : public ::testing::Test {
 };
 
 TEST_F(RoofFill, UnseenInsideIsSolidAndClearAirUnderAShelfStaysFree) {
-  ExtractionOptions o;  // the defaults: a 50/m surface, the roof rule at 7/m
+  ExtractionOptions o;  // the defaults: a 50/m surface, the roof rule at 5/m
   const ExtractionResult r = run(o);
   EXPECT_GT(r.roof_voxels, 0);
   EXPECT_LT(r.esdf.sample(Eigen::Vector3d(0.5, 0.0, 0.02)), -0.01f);      // the inside

@@ -61,8 +61,10 @@ struct ExtractionOptions {
   double table_layer_peak_density = 120;
   /// kDensity: under a solid voxel (a roof, 3 mm or more above the table plane or, with no
   /// plane found, the workspace's bottom), every voxel of the same column down to the table
-  /// whose density reaches this (1/m) is solid: an object's unseen inside. 0: off.
-  double roof_fill_density = 7;
+  /// whose density reaches this (1/m) is solid: an object's unseen inside. 0: off. 5/m on the
+  /// generator's tuning seeds 1-8 (docs/SCENE_GENERATOR.md): 7/m left 0.57 points more
+  /// collision for 0.02 points less misclassification.
+  double roof_fill_density = 5;
   /// Space below the workspace's bottom face is solid, with the surface on that face where
   /// nothing nearer lies: the workspace stands on the table, so what is under its floor is the
   /// table even where the table has too little texture to carry density. Fail-safe (it only
