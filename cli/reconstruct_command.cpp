@@ -45,7 +45,7 @@ Runner addReconstructCommand(CLI::App& app) {
   cmd->add_option("--downscale", a->o.downscale,
                   "read the images reduced by this factor (0: only as far as needed to fit "
                   "--frame-memory-mib)")
-      ->check(CLI::Range(0, 64))
+      ->check(CLI::Range(0, recon::ReconstructOptions::kMaxDownscale))
       ->capture_default_str();
   cmd->add_option_function<uint64_t>(
          "--frame-memory-mib", [a](uint64_t mib) { a->o.frame_memory_bytes = mib << 20; },

@@ -951,6 +951,10 @@ TEST_F(ServiceTest, ServerInfoReportsSecurityLimitsAndStore) {
   EXPECT_EQ(info.limits().max_job_memory_bytes(), 3000ull << 20);
   EXPECT_GT(info.free_bytes(), 0u);
   EXPECT_EQ(info.scans(), 0u);
+  EXPECT_EQ(info.store_bytes(), 0u);
+  client.createScan(ngpmpc::CameraIntrinsics::fromFov(64, 48, 60),
+                    Eigen::AlignedBox3d(Eigen::Vector3d(0, 0, 0), Eigen::Vector3d(0.2, 0.2, 0.1)));
+  EXPECT_EQ(client.serverInfo().scans(), 1u);
 }
 
 // Streaming calls are capped (--max-streams) and an upload that sends nothing is closed after

@@ -7,10 +7,10 @@ namespace ngpmpc {
 
 std::string CameraIntrinsics::validate() const {
   std::ostringstream err;
-  if (width < 8 || width > 8192)
-    err << "w must be in [8, 8192] (got " << width << ")";
-  else if (height < 8 || height > 8192)
-    err << "h must be in [8, 8192] (got " << height << ")";
+  if (width < kMinSide || width > 8192)
+    err << "w must be in [" << kMinSide << ", 8192] (got " << width << ")";
+  else if (height < kMinSide || height > 8192)
+    err << "h must be in [" << kMinSide << ", 8192] (got " << height << ")";
   else if (!(fx > 0) || !(fy > 0) || !std::isfinite(fx) || !std::isfinite(fy))
     err << "fl_x and fl_y must be finite and > 0 (got " << fx << ", " << fy << ")";
   else if (!(cx >= 0 && cx <= width) || !(cy >= 0 && cy <= height))

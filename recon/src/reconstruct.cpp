@@ -91,8 +91,9 @@ int frameDownscale(const ReconstructOptions& o, size_t frames, int width, int he
   if (o.downscale > 0) return o.downscale;
   int factor = 1;
   const auto bytes = [&](int f) { return double(frames) * (width / f) * (height / f) * 3; };
-  while (bytes(factor) > double(o.frame_memory_bytes) && width / (factor + 1) >= 8 &&
-         height / (factor + 1) >= 8)
+  constexpr int kMin = CameraIntrinsics::kMinSide;
+  while (bytes(factor) > double(o.frame_memory_bytes) && width / (factor + 1) >= kMin &&
+         height / (factor + 1) >= kMin)
     ++factor;
   return factor;
 }

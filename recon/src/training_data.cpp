@@ -86,9 +86,11 @@ TrainingData loadTrainingData(const std::filesystem::path& transforms_json,
   const CameraIntrinsics& k = dataset.intrinsics;
   if (dataset.frames.empty())
     throw std::runtime_error(transforms_json.string() + ": frames: no frames");
-  if (downscale < 1 || k.width / downscale < 8 || k.height / downscale < 8)
+  constexpr int kMin = CameraIntrinsics::kMinSide;
+  if (downscale < 1 || k.width / downscale < kMin || k.height / downscale < kMin)
     throw std::runtime_error("downscale: " + std::to_string(downscale) +
-                             " must be at least 1 and leave 8 x 8 pixels of the " +
+                             " must be at least 1 and leave " + std::to_string(kMin) + " x " +
+                             std::to_string(kMin) + " pixels of the " +
                              sizeText(k.width, k.height) + " images");
   TrainingData data;
   data.intrinsics = downscale > 1 ? k.downscaled(downscale) : k;

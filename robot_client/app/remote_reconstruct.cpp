@@ -13,8 +13,6 @@
 #include "ngpmpc/robot/reconstruction_client.h"
 #include "remote_reconstruct.h"
 
-#include <google/protobuf/util/json_util.h>
-
 namespace ngpmpc::robot {
 
 void ServerArgs::add(CLI::App* cmd) {

@@ -385,15 +385,11 @@ pb::Scan FrameStore::createScan(const pb::CreateScanRequest& r) {
   scan.set_label(r.label());
   scan.set_created_unix_ms(nowUnixMs());
   std::lock_guard lock(db_mutex_);
-  {
-    Stmt count(db_, "SELECT COUNT(*) FROM scans");
-    count.step();
-    if (uint64_t(count.integer(0)) >= limits_.max_scans)
-      throw ServiceError(Code::kResourceExhausted,
-                         "scans: the store holds " + std::to_string(count.integer(0)) +
-                             " scans, the limit is " + std::to_string(limits_.max_scans) +
-                             " (max_scans); delete scans to make room");
-  }
+  if (const uint64_t held = countScans(); held >= limits_.max_scans)
+    throw ServiceError(Code::kResourceExhausted, "scans: the store holds " + std::to_string(held) +
+                                                     " scans, the limit is " +
+                                                     std::to_string(limits_.max_scans) +
+                                                     " (max_scans); delete scans to make room");
   checkSpace(0, "scan");
   const fs::path frames = dir_ / "scans" / scan.scan_id() / "frames";
   std::error_code ec;
@@ -423,6 +419,17 @@ pb::Scan FrameStore::getScan(std::string_view scan_id, bool with_frames) const {
     }
   }
   return row->scan;
+}
+
+uint64_t FrameStore::countScans() const {
+  Stmt count(db_, "SELECT COUNT(*) FROM scans");
+  count.step();
+  return uint64_t(count.integer(0));
+}
+
+uint64_t FrameStore::scanCount() const {
+  std::lock_guard lock(db_mutex_);
+  return countScans();
 }
 
 std::vector<pb::Scan> FrameStore::listScans() const {

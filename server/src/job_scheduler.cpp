@@ -128,13 +128,17 @@ pb::Job JobScheduler::submit(const std::string& scan_id, const pb::JobOptions& o
     invalid("options.esdf_padding_m: needs options.esdf_voxel_m");
   if (o.holdout_every() < -1 || o.holdout_every() > 1000)
     invalid("options.holdout_every: must be in [-1, 1000]");
-  if (o.downscale() > 64) invalid("options.downscale: must be in [0, 64]");
+  if (o.downscale() > uint32_t(recon::ReconstructOptions::kMaxDownscale))
+    invalid("options.downscale: must be in [0, " +
+            std::to_string(recon::ReconstructOptions::kMaxDownscale) + "]");
   if (o.unobserved() < 0 || o.unobserved() > pb::UNOBSERVED_FREE)
     invalid("options.unobserved: unknown policy " + std::to_string(o.unobserved()));
   const pb::Scan scan = store_.getScan(scan_id, false);
+  constexpr uint32_t kMin = CameraIntrinsics::kMinSide;
   if (const uint32_t d = o.downscale();
-      d > 0 && (scan.intrinsics().width() / d < 8 || scan.intrinsics().height() / d < 8))
-    invalid("options.downscale: " + std::to_string(d) + " leaves fewer than 8 x 8 pixels of the " +
+      d > 0 && (scan.intrinsics().width() / d < kMin || scan.intrinsics().height() / d < kMin))
+    invalid("options.downscale: " + std::to_string(d) + " leaves fewer than " +
+            std::to_string(kMin) + " x " + std::to_string(kMin) + " pixels of the " +
             std::to_string(scan.intrinsics().width()) + "x" +
             std::to_string(scan.intrinsics().height()) + " frames");
   if (o.esdf_voxel_m() > 0) {

@@ -347,9 +347,9 @@ class ReconstructionServer::Service final : public pb::Reconstruction::Service {
       out->set_mutual_tls(!config_.tls_client_ca_file.empty());
       out->set_token_required(!config_.tokens.empty());
       out->set_loopback_only(isLoopbackAddress(config_.listen));
-      out->set_insecure(config_.insecure && !out->loopback_only() &&
-                        (!out->tls() || !out->token_required()));
+      // validate() lets an exposed listen start only with --insecure: a warning is that case.
       for (const std::string& w : config_.exposureWarnings()) out->add_warnings(w);
+      out->set_insecure(out->warnings_size() > 0);
       pb::ServerLimits& l = *out->mutable_limits();
       const FrameLimits& f = store_.limits();
       l.set_max_streams(uint32_t(config_.max_streams));
@@ -364,7 +364,7 @@ class ReconstructionServer::Service final : public pb::Reconstruction::Service {
       l.set_max_message_bytes(uint64_t(config_.max_message_bytes));
       out->set_store_bytes(store_.storedBytes());
       out->set_free_bytes(store_.freeBytes());
-      out->set_scans(uint32_t(store_.listScans().size()));
+      out->set_scans(uint32_t(store_.scanCount()));
       out->set_workers(uint32_t(config_.scheduler.workers));
       out->set_uptime_s(
           std::chrono::duration<double>(std::chrono::steady_clock::now() - started_).count());

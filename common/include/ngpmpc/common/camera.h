@@ -13,6 +13,8 @@
 namespace ngpmpc {
 
 struct CameraIntrinsics {
+  /// The smallest image side validate() accepts (also the floor of a downscale).
+  static constexpr int kMinSide = 8;
   int width = 640;
   int height = 480;
   double fx = 500.0, fy = 500.0;  ///< focal lengths in pixels

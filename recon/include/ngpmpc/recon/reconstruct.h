@@ -20,13 +20,16 @@ struct ReconstructOptions {
   double esdf_voxel_m = 0;    ///< 0: the 300 x 250 x 90 metric grid of the workspace itself
   double esdf_padding_m = 0;  ///< with esdf_voxel_m: grid beyond the workspace
   int holdout_every = 20;     ///< every n-th frame is held out for PSNR (0: none)
-  /// Images are reduced by this integer factor as they are read (1: full size). 0: the
-  /// smallest factor whose decoded frames fit frame_memory_bytes (frameDownscale).
+  /// Images are reduced by this integer factor as they are read (1: full size), at most
+  /// kMaxDownscale. 0: the smallest factor whose decoded frames fit frame_memory_bytes
+  /// (frameDownscale).
   int downscale = 0;
-  /// The decoded frames' budget for downscale 0. 1 GiB is 360 M pixels of 8-bit RGB: a default
-  /// run samples about 20 M rays (5000 steps x ~4 k rays), so a frame set reduced to this budget
-  /// still has every sampled ray on its own pixel; 120 VGA views take 0.1 GiB and stay at full
-  /// size, a 4K phone video of 300 frames is reduced by 3.
+  static constexpr int kMaxDownscale = 64;
+  /// The decoded frames' budget for downscale 0. 1 GiB is 358 M pixels of 8-bit RGB, far more
+  /// than the rays a default run samples (3500 steps of 2^16 samples, about 48 a ray: ~5 M
+  /// rays; 218 M samples measured on tuning seed 5), so a frame set reduced to this budget still
+  /// has a pixel of its own for every sampled ray; 120 VGA views take 0.1 GiB and stay at full
+  /// size, a 4K video of 300 frames is read at 1/3.
   uint64_t frame_memory_bytes = 1ull << 30;
   /// When set, the density grid and refined poses are saved here (saved_field.h) before the
   /// extraction, so that extraction variants can be scored later without training again.
@@ -39,12 +42,12 @@ GridSpec esdfGridSpec(const ReconstructOptions& options, const Eigen::AlignedBox
 
 /// The factor the images of a reconstruction are reduced by: options.downscale when set, else
 /// the smallest factor whose `frames` decoded images (8-bit RGB) fit options.frame_memory_bytes,
-/// at most the one that leaves 8 x 8 pixels.
+/// at most the one that leaves CameraIntrinsics::kMinSide pixels on each side.
 int frameDownscale(const ReconstructOptions& options, size_t frames, int width, int height);
 
 /// An upper estimate of a reconstruction's peak memory, by part. The per-part factors were
 /// measured as peak RSS of `ngpmpc reconstruct` (AMD EPYC, 2 cores, Release; 40 and 120 views,
-/// 320 x 240 to 2560 x 1920, mesh voxel 2 and 4 mm, three ESDF grids): 0.2 % low to 11 % high.
+/// 320 x 240 to 2560 x 1920, mesh voxel 2 and 4 mm, three ESDF grids): 0.1 % low to 11 % high.
 /// docs/SERVER.md has the table.
 struct MemoryEstimate {
   uint64_t trainer_bytes = 0;  ///< hash tables, their gradients and Adam moments, batch buffers

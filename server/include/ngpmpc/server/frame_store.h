@@ -69,6 +69,8 @@ class FrameStore {
   pb::Scan createScan(const pb::CreateScanRequest& request);
   pb::Scan getScan(std::string_view scan_id, bool with_frames) const;
   std::vector<pb::Scan> listScans() const;
+  /// Scans held (what max_scans limits).
+  uint64_t scanCount() const;
   /// Removes the scan's rows, frames and its jobs' results (callers check no job is active).
   /// Works on a full disk (the reserve is given up for the metadata's commit).
   void deleteScan(std::string_view scan_id);
@@ -110,6 +112,7 @@ class FrameStore {
   void openDatabase();
   /// RESOURCE_EXHAUSTED unless `bytes` more fit under the quota and above the free-space floor.
   void checkSpace(uint64_t bytes, const std::string& what) const;  // with db_mutex_ held
+  uint64_t countScans() const;                                     // with db_mutex_ held
   void restoreReserve();
 
   std::filesystem::path dir_;
