@@ -24,6 +24,7 @@ Runner addBoardViewsCommand(CLI::App& app);
 Runner addMakeSceneCommand(CLI::App& app);
 Runner addEvalSuiteCommand(CLI::App& app);
 Runner addAblateCommand(CLI::App& app);
+Runner addColmapCommand(CLI::App& app);
 
 /// The YCB meshes of the shared data folder beside the source tree.
 std::filesystem::path defaultYcbDir();

@@ -53,6 +53,7 @@ int main(int argc, char** argv) {
   add(&ngpmpc::cli::addMakeSceneCommand);
   add(&ngpmpc::cli::addEvalSuiteCommand);
   add(&ngpmpc::cli::addAblateCommand);
+  add(&ngpmpc::cli::addColmapCommand);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

@@ -24,7 +24,17 @@ Runner addReconstructCommand(CLI::App& app) {
   cmd->add_option("--out", a->out, "output folder")->required();
   cmd->add_option(
       "--workspace", a->workspace,
-      "xmin,ymin,zmin,xmax,ymax,zmax in metres (default: the dataset's ngpmpc.workspace)");
+      "xmin,ymin,zmin,xmax,ymax,zmax in metres, or auto: the region the cameras look at in "
+      "common (default: the dataset's ngpmpc.workspace)");
+  cmd->add_option_function<double>(
+         "--scale", [a](double s) { a->o.scale = s; },
+         "metres per unit of the dataset's positions (data with no metric scale, e.g. COLMAP's)")
+      ->check(CLI::Range(1e-6, 1e6));
+  cmd->add_option("--max-grid-voxels", a->o.max_grid_voxels,
+                  "most voxels of the density grid (and an --esdf-voxel grid): a larger box gets "
+                  "a coarser voxel, stated on stderr")
+      ->check(CLI::Range(uint64_t(1000), uint64_t(1) << 34))
+      ->capture_default_str();
   addParameterFlags(cmd, recon::trainerParameters(), t);
   addParameterFlags(cmd, recon::hashEncodingParameters(), t.hash);
   cmd->add_flag("--no-pose-refinement", a->no_pose_refinement,
@@ -60,13 +70,15 @@ Runner addReconstructCommand(CLI::App& app) {
     if (a->no_pose_refinement) o.trainer.refine_poses = false;
     if (o.esdf_padding_m > 0 && o.esdf_voxel_m <= 0)
       throw std::runtime_error("--esdf-padding needs --esdf-voxel");
-    if (!a->workspace.empty()) {
+    if (a->workspace == "auto") {
+      o.auto_workspace = true;
+    } else if (!a->workspace.empty()) {
       std::stringstream ss(a->workspace);
       double v[6];
       char comma;
       for (int i = 0; i < 6; ++i)
         if (!(ss >> v[i]) || (i < 5 && !(ss >> comma)))
-          throw std::runtime_error("--workspace: expected xmin,ymin,zmin,xmax,ymax,zmax");
+          throw std::runtime_error("--workspace: expected xmin,ymin,zmin,xmax,ymax,zmax or auto");
       o.workspace =
           Eigen::AlignedBox3d(Eigen::Vector3d(v[0], v[1], v[2]), Eigen::Vector3d(v[3], v[4], v[5]));
     }
@@ -93,7 +105,7 @@ Runner addReconstructCommand(CLI::App& app) {
           "within 2.5 mm, %d columns put on it\n",
           1e3 * (double(t["z_m"][0]) + double(t["z_m"][1]) * cx + double(t["z_m"][2]) * cy),
           100.0 * double(t["support"]), int(t["columns_flattened"]));
-    else if (o.extraction.table_layer_m > 0 &&
+    else if (o.extraction.table_layer_m > 0 && bool(r["table_rules_applied"]) &&
              o.extraction.surface == recon::SurfaceSource::kDensity)
       std::printf(
           "table plane: not found (fewer than 20 %% of the columns agree); the density "

@@ -1,12 +1,14 @@
 add_library(ngpmpc_common STATIC
   src/camera.cpp
   src/clock.cpp
+  src/colmap_model.cpp
   src/dense_grid.cpp
   src/embree_device.cpp
   src/mesh_index.cpp
   src/number_list.cpp
   src/periodic_loop.cpp
   src/esdf_vdb.cpp
+  src/image_header.cpp
   src/progress.cpp
   src/transforms_json.cpp
   src/triangle_mesh.cpp)
@@ -20,5 +22,6 @@ ngpmpc_layer(ngpmpc_common common)
 if(NGPMPC_BUILD_TESTS)
   ngpmpc_add_test(NAME common_test LABELS unit
     SOURCES test/dense_grid_test.cpp test/camera_test.cpp test/transforms_json_test.cpp
+            test/colmap_model_test.cpp
     LIBS ngpmpc_common)
 endif()

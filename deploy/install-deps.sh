@@ -11,6 +11,7 @@ packages=(
   libopenvdb-dev libtbb-dev libblosc-dev libboost-iostreams-dev
   libassimp-dev
   libopencv-dev libopencv-contrib-dev
+  colmap
   nlohmann-json3-dev libcli11-dev libspdlog-dev libfmt-dev
   libyaml-cpp-dev liburdfdom-dev liburdfdom-headers-dev
   libsqlite3-dev

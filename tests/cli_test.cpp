@@ -323,4 +323,50 @@ TEST(Cli, ReconstructWritesMeshEsdfAndReport) {
   EXPECT_NE(r.output.find("--surface-offset"), std::string::npos) << r.output;
 }
 
+// A dataset from another tool: no ngpmpc block (no workspace, no metric scale), a frame whose
+// image is gone. `--workspace auto` finds the box, the table rules wait for a table plane, the
+// missing frame is skipped; a run that finds no surface fails instead of writing an empty map.
+TEST(Cli, ForeignDatasetWithAutoWorkspaceAndNoSurfaceIsAnError) {
+  const auto scan = kOut / "foreign_scan";
+  std::filesystem::remove_all(scan);
+  Result r = run("render " + kScenes + "tabletop-2.json --out " + scan.string() +
+                 " --views 6 --width 64 --height 48 --spp 1");
+  ASSERT_EQ(r.status, 0) << r.output;
+  nlohmann::json j = readJson(scan / "transforms.json");
+  j.erase("ngpmpc");
+  j["frames"].push_back(j["frames"][0]);
+  j["frames"].back()["file_path"] = "images/pruned.png";
+  std::ofstream(scan / "foreign.json") << j.dump();
+  const std::string data = (scan / "foreign.json").string();
+  const auto out = kOut / "foreign_recon";
+  r = run("reconstruct " + data + " --out " + out.string());
+  EXPECT_EQ(r.status, 1);
+  EXPECT_NE(r.output.find("--workspace auto"), std::string::npos) << r.output;
+  const std::string quick =
+      " --iterations 20 --samples-per-batch 8192 --mesh-voxel 0.005 --esdf-voxel 0.01";
+  // 20 steps leave a faint field: a low threshold without the haze and floater rules gives it a
+  // surface (the plumbing is what is tested here).
+  r = run("reconstruct " + data + " --out " + out.string() + " --workspace auto" + quick +
+          " --density-threshold 1 --haze-peak 0 --carve-floaters false");
+  ASSERT_EQ(r.status, 0) << r.output;
+  EXPECT_NE(r.output.find("workspace auto: ["), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("1 of 7 frames have no image and are skipped"), std::string::npos)
+      << r.output;
+  const nlohmann::json rep = readJson(out / "report.json");
+  EXPECT_EQ(std::string(rep["workspace"]["source"]).rfind("auto: ", 0), 0u) << rep["workspace"];
+  EXPECT_FALSE(bool(rep["metric"]));
+  EXPECT_EQ(rep["extraction"]["table_rules"], "if_found");
+  ASSERT_EQ(rep["skipped_frames"].size(), 1u);
+  EXPECT_EQ(rep["skipped_frames"][0], "images/pruned.png");
+  EXPECT_GT(int(rep["mesh"]["triangles"]), 0);
+  // No density anywhere reaches the threshold: an error naming why, and no map written.
+  std::filesystem::remove_all(out);
+  r = run("reconstruct " + data + " --out " + out.string() + " --workspace auto" + quick +
+          " --density-threshold 1e7");
+  EXPECT_EQ(r.status, 1) << r.output;
+  EXPECT_NE(r.output.find("no surface in the workspace (mesh of 0 triangles"), std::string::npos)
+      << r.output;
+  EXPECT_FALSE(std::filesystem::exists(out / "esdf.vdb"));
+}
+
 }  // namespace

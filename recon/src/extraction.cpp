@@ -181,36 +181,42 @@ ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& c
       r.haze_voxels = freeHaze(field_grid, density, o);
       r.seconds_floaters += since(t0);
     }
-    if (o.min_component_m3 > 0) {
+    // The table plane first: with TableRules::kIfFound it decides whether the rules that
+    // assume a table run at all.
+    const bool fit_table = o.table_rules != TableRules::kOff &&
+                           (o.table_layer_m > 0 || o.table_rules == TableRules::kIfFound);
+    if (fit_table) {
+      t0 = Clock::now();
+      r.table = fitTablePlane(density, workspace, o.density_threshold);
+      r.seconds_floaters += since(t0);
+    }
+    r.table_rules_applied = o.table_rules == TableRules::kOn ||
+                            (o.table_rules == TableRules::kIfFound && r.table.found);
+    if (o.min_component_m3 > 0 && r.table_rules_applied) {
       t0 = Clock::now();
       r.speck_voxels =
           removeSpecks(field_grid, int64_t(o.min_component_m3 / std::pow(o.mesh_voxel_m, 3)));
       r.seconds_floaters += since(t0);
-      t0 = Clock::now();
     }
-    if (o.table_layer_m > 0) {
+    if (o.table_layer_m > 0 && r.table_rules_applied && r.table.found) {
       t0 = Clock::now();
-      r.table = fitTablePlane(density, workspace, o.density_threshold);
-      if (r.table.found)
-        r.table_columns =
-            flattenTable(field_grid, density, r.table, o.table_layer_m, o.table_layer_peak_density);
+      r.table_columns =
+          flattenTable(field_grid, density, r.table, o.table_layer_m, o.table_layer_peak_density);
       r.seconds_floaters += since(t0);
-      t0 = Clock::now();
     }
-    if (o.roof_fill_density > 0) {
+    if (o.roof_fill_density > 0 && r.table_rules_applied) {
       t0 = Clock::now();
       TablePlane floor = r.table;
       if (!floor.found) floor.a = workspace.min().z(), floor.b = floor.c = 0;
       r.roof_voxels = fillUnderRoofs(field_grid, density, floor, o.roof_fill_density);
       r.seconds_floaters += since(t0);
-      t0 = Clock::now();
     }
-    if (o.workspace_floor) {
+    if (o.workspace_floor && r.table_rules_applied) {
       t0 = Clock::now();
       r.floor_voxels = solidFloor(field_grid, workspace.min().z());
       r.seconds_floaters += since(t0);
-      t0 = Clock::now();
     }
+    t0 = Clock::now();
     first = marchingCubes(field_grid);
     r.seconds_mesh = since(t0);
     // Visibility: a density-free voxel is observed when the segment from some camera to it is

@@ -8,7 +8,7 @@ namespace {
 using P = Parameter<ExtractionOptions>;
 using O = ExtractionOptions;
 
-const std::array<P, 21> kParameters = {{
+const std::array<P, 22> kParameters = {{
     {"mesh_voxel_m", "--mesh-voxel", "m", 0.0005, 0.05, "density sampling for marching cubes",
      &O::mesh_voxel_m},
     {"surface", "--surface", "", 0, 0,
@@ -80,6 +80,13 @@ const std::array<P, 21> kParameters = {{
      ChoiceMember<O>{[](const O& o) { return o.unobserved_free ? 1 : 0; },
                      [](O& o, int v) { o.unobserved_free = v == 1; },
                      {"occupied", "free"}}},
+    {"table_rules", "--table-rules", "", 0, 0,
+     "density surface: the rules that assume a table under the workspace (table plane, roof "
+     "fill, bottom-face specks, workspace floor): on | if_found (only when a table plane is "
+     "found) | off",
+     ChoiceMember<O>{[](const O& o) { return int(o.table_rules); },
+                     [](O& o, int v) { o.table_rules = TableRules(v); },
+                     {"on", "if_found", "off"}}},
     {"margin_m", "--density-margin", "m", 0.0, 0.5,
      "the density grid reaches this far beyond the ESDF grid and the workspace", &O::margin_m},
 }};

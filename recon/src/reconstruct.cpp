@@ -1,5 +1,6 @@
 #include "ngpmpc/recon/reconstruct.h"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -8,6 +9,9 @@
 
 #include <unistd.h>
 
+#include <Eigen/Eigenvalues>
+
+#include "ngpmpc/common/colmap_model.h"
 #include "ngpmpc/common/esdf_vdb.h"
 #include "ngpmpc/common/progress.h"
 #include "ngpmpc/recon/saved_field.h"
@@ -21,6 +25,84 @@ double since(Clock::time_point t) {
 }
 
 }  // namespace
+
+FoundWorkspace findWorkspace(const ScanDataset& d, const std::vector<Eigen::Vector3d>& points) {
+  FoundWorkspace found;
+  if (d.frames.empty()) throw std::runtime_error("workspace auto: no frames");
+  std::vector<Eigen::Vector3d> centres, axes;
+  for (const ScanFrame& f : d.frames) {
+    centres.push_back(f.T_base_camera.translation());
+    axes.push_back(f.T_base_camera.linear().col(2).normalized());  // OpenCV: +z looks ahead
+  }
+  // The point nearest every optical axis: sum (I - a a^T) (c - o) = 0.
+  Eigen::Matrix3d A = Eigen::Matrix3d::Zero();
+  Eigen::Vector3d b = Eigen::Vector3d::Zero(), mean_o = Eigen::Vector3d::Zero(),
+                  mean_a = Eigen::Vector3d::Zero();
+  for (size_t n = 0; n < centres.size(); ++n) {
+    const Eigen::Matrix3d P = Eigen::Matrix3d::Identity() - axes[n] * axes[n].transpose();
+    A += P;
+    b += P * centres[n];
+    mean_o += centres[n];
+    mean_a += axes[n];
+  }
+  mean_o /= double(centres.size());
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(A);
+  Eigen::Vector3d c;
+  std::vector<double> spread;
+  for (const Eigen::Vector3d& o : centres) spread.push_back((o - mean_o).norm());
+  std::nth_element(spread.begin(), spread.begin() + long(spread.size() / 2), spread.end());
+  const double median_spread = spread[spread.size() / 2];
+  // Axes that cross: the smallest eigenvalue of A is well above 0. Nearly parallel ones (all
+  // cameras facing one way) leave it near 0 along their common direction.
+  if (eig.eigenvalues()[0] > 1e-2 * eig.eigenvalues()[2] && centres.size() >= 2) {
+    c = A.ldlt().solve(b);
+    found.how = "the point nearest the " + std::to_string(centres.size()) + " optical axes";
+  } else {
+    c = mean_o + std::max(median_spread, 1e-3) * mean_a.normalized();
+    found.how =
+        "the cameras' centroid moved ahead by their spread (the optical axes are "
+        "nearly parallel)";
+  }
+  std::vector<double> distance;
+  for (const Eigen::Vector3d& o : centres) distance.push_back((o - c).norm());
+  std::nth_element(distance.begin(), distance.begin() + long(distance.size() / 2), distance.end());
+  const CameraIntrinsics& k = d.intrinsics;
+  const double half_fov =
+      std::min(std::atan(0.5 * k.width / k.fx), std::atan(0.5 * k.height / k.fy));
+  const double half = std::max(distance[distance.size() / 2] * std::tan(half_fov), 1e-3);
+  found.box =
+      Eigen::AlignedBox3d(c - Eigen::Vector3d::Constant(half), c + Eigen::Vector3d::Constant(half));
+  found.how += ", half side " + std::to_string(half) +
+               " (median camera distance x tan of half "
+               "the narrower field of view)";
+  // Sparse points, where the data has them, say where the scene is inside that view: the 2nd
+  // to 98th percentile on each axis of those within twice the half side, grown by a tenth.
+  std::vector<Eigen::Vector3d> near;
+  for (const Eigen::Vector3d& p : points)
+    if (((p - c).array().abs() <= 2 * half).all()) near.push_back(p);
+  if (near.size() >= 20) {
+    Eigen::Vector3d lo, hi;
+    for (int a = 0; a < 3; ++a) {
+      std::vector<double> v;
+      for (const Eigen::Vector3d& p : near) v.push_back(p[a]);
+      std::sort(v.begin(), v.end());
+      lo[a] = v[size_t(0.02 * double(v.size() - 1))];
+      hi[a] = v[size_t(0.98 * double(v.size() - 1))];
+    }
+    const Eigen::Vector3d grow = 0.1 * (hi - lo).cwiseMax(Eigen::Vector3d::Constant(1e-3));
+    found.box = Eigen::AlignedBox3d(lo - grow, hi + grow);
+    found.how += "; the 2-98 % range of the " + std::to_string(near.size()) +
+                 " sparse points within it, grown by 10 %";
+  }
+  if (d.ngp_box) {
+    const Eigen::AlignedBox3d clipped = found.box.intersection(*d.ngp_box);
+    if (!clipped.isEmpty() && (clipped.sizes().array() > 0).all()) {
+      found.box = clipped;
+      found.how += ", clipped to instant-ngp's aabb_scale box";
+    }
+  }
+  return found;
+}
 
 std::optional<Eigen::AlignedBox3d> datasetWorkspace(const ScanDataset& d) {
   if (!d.extra.is_object() || !d.extra.contains("workspace")) return std::nullopt;
@@ -119,23 +201,112 @@ MemoryEstimate estimateMemory(const ReconstructOptions& o, const Eigen::AlignedB
   return m;
 }
 
+std::vector<std::string> applyGridBudget(ReconstructOptions& o,
+                                         const Eigen::AlignedBox3d& workspace) {
+  std::vector<std::string> said;
+  const uint64_t budget = std::max<uint64_t>(o.max_grid_voxels, 1000);
+  char line[320];
+  const auto voxels = [](const GridSpec& g) { return double(g.size()); };
+  if (o.esdf_voxel_m > 0) {
+    const double before = o.esdf_voxel_m;
+    while (voxels(esdfGridSpec(o, workspace)) > double(budget))
+      o.esdf_voxel_m *= 1.01 * std::cbrt(voxels(esdfGridSpec(o, workspace)) / double(budget));
+    if (o.esdf_voxel_m != before) {
+      std::snprintf(line, sizeof line,
+                    "ESDF grid: %.1f mm voxels would be over the budget of %.0f M voxels "
+                    "(--max-grid-voxels): %.1f mm voxels, %.1f M of them",
+                    1e3 * before, double(budget) / 1e6, 1e3 * o.esdf_voxel_m,
+                    voxels(esdfGridSpec(o, workspace)) / 1e6);
+      said.push_back(line);
+    }
+  }
+  const GridSpec esdf = esdfGridSpec(o, workspace);
+  ExtractionOptions& x = o.extraction;
+  const double before = x.mesh_voxel_m;
+  const double asked = voxels(densityGridSpec(esdf, workspace, x));
+  while (voxels(densityGridSpec(esdf, workspace, x)) > double(budget))
+    x.mesh_voxel_m *=
+        1.01 * std::cbrt(voxels(densityGridSpec(esdf, workspace, x)) / double(budget));
+  if (x.mesh_voxel_m != before) {
+    const Eigen::Vector3d size = workspace.sizes();
+    std::snprintf(line, sizeof line,
+                  "density grid: the %.2f x %.2f x %.2f workspace at the %.1f mm mesh voxel "
+                  "would be %.0f M voxels, over the budget of %.0f M (--max-grid-voxels): mesh "
+                  "voxel %.1f mm, %.1f M voxels",
+                  size.x(), size.y(), size.z(), 1e3 * before, asked / 1e6, double(budget) / 1e6,
+                  1e3 * x.mesh_voxel_m, voxels(densityGridSpec(esdf, workspace, x)) / 1e6);
+    said.push_back(line);
+  }
+  return said;
+}
+
 nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
-                           const ReconstructOptions& o, const std::filesystem::path& out_dir,
+                           const ReconstructOptions& options, const std::filesystem::path& out_dir,
                            const StepCallback& on_step, const StageCallback& on_stage) {
-  validate(o.extraction);  // before the minutes of training, not after
+  ReconstructOptions o = options;  // the grid budget and the table rules may adjust it
+  validate(o.extraction);          // before the minutes of training, not after
   const auto start = Clock::now();
   nlohmann::json report;
   nlohmann::json timings;
 
   auto t0 = Clock::now();
-  const ScanDataset dataset = readTransformsJson(transforms_json);
+  ScanDataset dataset = readTransformsJson(transforms_json);
+  if (o.scale) {
+    if (!(*o.scale > 0 && std::isfinite(*o.scale)))
+      throw std::runtime_error("scale: must be a positive number of metres per unit (got " +
+                               std::to_string(*o.scale) + ")");
+    for (ScanFrame& f : dataset.frames) f.T_base_camera.translation() *= *o.scale;
+    if (dataset.ngp_box)
+      dataset.ngp_box =
+          Eigen::AlignedBox3d(dataset.ngp_box->min() * *o.scale, dataset.ngp_box->max() * *o.scale);
+  }
   std::optional<Eigen::AlignedBox3d> workspace = o.workspace;
+  std::string workspace_source = workspace ? "given" : "dataset";
+  if (o.auto_workspace) {
+    std::vector<Eigen::Vector3d> points;
+    if (!dataset.ply_file_path.empty()) {
+      const std::filesystem::path ply = transforms_json.parent_path() / dataset.ply_file_path;
+      if (std::filesystem::exists(ply)) {
+        points = readPointsPly(ply);
+        if (o.scale)
+          for (Eigen::Vector3d& p : points) p *= *o.scale;
+      } else {
+        std::fprintf(stderr,
+                     "warning: ply_file_path %s does not exist; the workspace comes from "
+                     "the cameras alone\n",
+                     ply.c_str());
+      }
+    }
+    const FoundWorkspace found = findWorkspace(dataset, points);
+    workspace = found.box;
+    workspace_source = "auto: " + found.how;
+    const Eigen::Vector3d a = found.box.min(), b = found.box.max();
+    std::fprintf(stderr, "workspace auto: [%.3f, %.3f] x [%.3f, %.3f] x [%.3f, %.3f] from %s\n",
+                 a.x(), b.x(), a.y(), b.y(), a.z(), b.z(), found.how.c_str());
+  }
   if (!workspace) workspace = datasetWorkspace(dataset);
   if (!workspace)
-    throw std::runtime_error(transforms_json.string() +
-                             ": no workspace: pass --workspace or add ngpmpc.workspace");
+    throw std::runtime_error(
+        transforms_json.string() +
+        ": no workspace: pass --workspace xmin,ymin,zmin,xmax,ymax,zmax or --workspace auto, or "
+        "add ngpmpc.workspace");
   if (!(workspace->sizes().array() > 0).all())
     throw std::runtime_error("workspace: max must exceed min on every axis");
+  // The rules that assume a table need data known to stand on one: ngpmpc's own scans (metric,
+  // with their workspace on the table) or a box given by hand on metric data.
+  const bool metric = datasetWorkspace(dataset).has_value() || o.scale.has_value();
+  std::vector<std::string> notes;
+  if (o.extraction.table_rules == TableRules::kOn && (o.auto_workspace || !metric)) {
+    o.extraction.table_rules = TableRules::kIfFound;
+    notes.push_back(std::string("extraction: ") +
+                    (o.auto_workspace
+                         ? "the workspace was found automatically"
+                         : "the data has no metric scale (no ngpmpc block, no --scale)") +
+                    ", so the table rules (table plane, roof fill, bottom-face specks, "
+                    "workspace floor) apply only if a table plane is found");
+  }
+  for (const std::string& line : applyGridBudget(o, *workspace)) notes.push_back(line);
+  for (const std::string& line : notes) std::fprintf(stderr, "%s\n", line.c_str());
   const CameraIntrinsics& full = dataset.intrinsics;
   const int downscale = frameDownscale(o, dataset.frames.size(), full.width, full.height);
   if (downscale > 1)
@@ -147,7 +318,8 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
             : (" to fit the frame budget of " + std::to_string(o.frame_memory_bytes >> 20) + " MiB")
                   .c_str());
   TrainingData all = loadTrainingData(transforms_json, dataset, downscale);
-  TrainingData train{all.intrinsics, {}};
+  TrainingData train;
+  train.intrinsics = all.intrinsics;
   std::vector<TrainingView> held_out;
   const int every = o.holdout_every;
   for (size_t n = 0; n < all.views.size(); ++n) {
@@ -167,6 +339,8 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
         ", more than this machine's " + std::to_string(physical >> 20) +
         " MiB; use a coarser --mesh-voxel or --esdf-voxel, or a larger --downscale");
   report["memory_estimate_bytes"] = memory.total();
+  report["notes"] = notes;
+  report["skipped_frames"] = all.skipped_frames;
   report["downscale"] = downscale;
   report["image_size"] = {all.intrinsics.width, all.intrinsics.height};
   std::filesystem::create_directories(out_dir);
@@ -229,6 +403,27 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
   ExtractionResult geo = extractFromDensity(std::move(density), camera, trainer->refinedPoses(),
                                             esdf_spec, *workspace, o.extraction);
   geo.seconds_density += density_s;
+  if (o.extraction.table_rules == TableRules::kIfFound &&
+      o.extraction.surface == SurfaceSource::kDensity && !geo.table_rules_applied) {
+    const std::string line =
+        "table plane: not found: the table rules (table plane, roof fill, bottom-face specks, "
+        "workspace floor) are off";
+    std::fprintf(stderr, "%s\n", line.c_str());
+    report["notes"].push_back(line);
+  }
+  // An empty map is a failed reconstruction, never a successful one: the robot would take the
+  // whole workspace as free. (The ESDF is the distance to this mesh: no mesh, no surface.)
+  if (geo.mesh.triangles.empty()) {
+    char text[400];
+    std::snprintf(text, sizeof text,
+                  "extraction: no surface in the workspace (mesh of 0 triangles): no density "
+                  "reached %g/m there after %d training steps (held-out PSNR %s dB). Check that "
+                  "the workspace covers the scene (--workspace) and the density threshold "
+                  "(--density-threshold)",
+                  o.extraction.density_threshold, done,
+                  std::isfinite(psnr) ? std::to_string(psnr).substr(0, 5).c_str() : "n/a");
+    throw std::runtime_error(text);
+  }
   if (on_stage) on_stage("writing");
   timings["density_s"] = geo.seconds_density;
   timings["mesh_s"] = geo.seconds_mesh;
@@ -251,7 +446,11 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
   report["extraction"] = parametersToJson(extractionParameters(), o.extraction);
   report["workspace"] = {
       {"min", {workspace->min().x(), workspace->min().y(), workspace->min().z()}},
-      {"max", {workspace->max().x(), workspace->max().y(), workspace->max().z()}}};
+      {"max", {workspace->max().x(), workspace->max().y(), workspace->max().z()}},
+      {"source", workspace_source}};
+  report["scale"] = o.scale ? nlohmann::json(*o.scale) : nlohmann::json();
+  report["metric"] = metric;
+  report["table_rules_applied"] = geo.table_rules_applied;
   report["esdf_grid"] = {
       {"origin", {esdf_spec.origin_m.x(), esdf_spec.origin_m.y(), esdf_spec.origin_m.z()}},
       {"voxel",

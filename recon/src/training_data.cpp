@@ -1,46 +1,16 @@
+#include <cstdio>
 #include <fstream>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <optional>
 #include <stdexcept>
 
+#include "ngpmpc/common/image_header.h"
 #include "ngpmpc/recon/trainer.h"
 
 namespace ngpmpc::recon {
 
 namespace {
-
-/// The size in a JPEG's frame header (SOFn), read without decoding; nullopt when the file is
-/// not a JPEG or the header is not found.
-std::optional<cv::Size> jpegSize(const std::filesystem::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  const auto byte = [&in]() -> int {
-    const int c = in.get();
-    return c == std::char_traits<char>::eof() ? -1 : c;
-  };
-  if (byte() != 0xFF || byte() != 0xD8) return std::nullopt;
-  while (in) {
-    int marker = byte();
-    if (marker != 0xFF) return std::nullopt;
-    while (marker == 0xFF) marker = byte();                                   // fill bytes
-    if (marker < 0 || marker == 0xD9 || marker == 0xDA) return std::nullopt;  // EOI, SOS
-    if (marker == 0x01 || (marker >= 0xD0 && marker <= 0xD7)) continue;       // no length
-    const int hi = byte(), lo = byte();
-    if (hi < 0 || lo < 0) return std::nullopt;
-    const int length = (hi << 8) | lo;
-    if (length < 2) return std::nullopt;
-    const bool sof =
-        marker >= 0xC0 && marker <= 0xCF && marker != 0xC4 && marker != 0xC8 && marker != 0xCC;
-    if (sof) {
-      byte();  // precision
-      const int h1 = byte(), h0 = byte(), w1 = byte(), w0 = byte();
-      if (w0 < 0) return std::nullopt;
-      return cv::Size((w1 << 8) | w0, (h1 << 8) | h0);
-    }
-    in.seekg(length - 2, std::ios::cur);
-  }
-  return std::nullopt;
-}
 
 std::string sizeText(int w, int h) { return std::to_string(w) + "x" + std::to_string(h); }
 
@@ -50,8 +20,8 @@ cv::Mat readReduced(const std::filesystem::path& path, const CameraIntrinsics& f
                     const CameraIntrinsics& reduced, int factor, std::string& error) {
   const cv::Size want(reduced.width, reduced.height);
   if (factor == 2 || factor == 4 || factor == 8) {
-    const std::optional<cv::Size> size = jpegSize(path);
-    if (size && *size == cv::Size(full.width, full.height)) {
+    const std::optional<ImageSize> size = imageFileSize(path);
+    if (size && *size == ImageSize{full.width, full.height}) {
       // libjpeg's scaled inverse DCT: the frame never exists at full size. Its output is the
       // ceiling of the full size over the factor; the partial last block is dropped as below.
       const int flag = factor == 2   ? cv::IMREAD_REDUCED_COLOR_2
@@ -94,14 +64,20 @@ TrainingData loadTrainingData(const std::filesystem::path& transforms_json,
                              sizeText(k.width, k.height) + " images");
   TrainingData data;
   data.intrinsics = downscale > 1 ? k.downscaled(downscale) : k;
+  std::vector<std::string> missing;
   for (size_t n = 0; n < dataset.frames.size(); ++n) {
     const ScanFrame& f = dataset.frames[n];
     const std::string where = transforms_json.string() + ": frames[" + std::to_string(n) +
                               "].file_path '" + f.file_path + "': ";
-    const std::filesystem::path path = dir / f.file_path;
-    if (!std::filesystem::is_regular_file(path)) throw std::runtime_error(where + "no such file");
+    // A frame listed without its image is skipped, as instant-ngp's users expect (datasets are
+    // often pruned by hand); a run with none left is an error below.
+    const std::optional<std::filesystem::path> path = frameImagePath(dir, f.file_path);
+    if (!path) {
+      missing.push_back(f.file_path);
+      continue;
+    }
     std::string error;
-    cv::Mat bgr = readReduced(path, k, data.intrinsics, downscale, error);
+    cv::Mat bgr = readReduced(*path, k, data.intrinsics, downscale, error);
     if (bgr.empty()) throw std::runtime_error(where + "not a readable image");
     if (!error.empty()) throw std::runtime_error(where + error);
     const Eigen::Matrix4d M = f.T_base_camera.matrix();
@@ -112,6 +88,19 @@ TrainingData loadTrainingData(const std::filesystem::path& transforms_json,
     v.name = f.file_path;
     data.views.push_back(std::move(v));
   }
+  if (!missing.empty()) {
+    std::fprintf(stderr,
+                 "warning: %s: %zu of %zu frames have no image and are skipped (first: %s)\n",
+                 transforms_json.string().c_str(), missing.size(), dataset.frames.size(),
+                 missing.front().c_str());
+    data.skipped_frames = missing;
+  }
+  if (data.views.size() < TrainingData::kMinViews)
+    throw std::runtime_error(
+        transforms_json.string() + ": frames: " + std::to_string(data.views.size()) + " of " +
+        std::to_string(dataset.frames.size()) + " frames have an image; at least " +
+        std::to_string(TrainingData::kMinViews) + " are needed" +
+        (missing.empty() ? "" : " (first missing: " + missing.front() + ")"));
   return data;
 }
 

@@ -264,6 +264,50 @@ TEST(SpeckRemoval, SmallDensityInTheAirIsFreed) {
   EXPECT_THROW(extractGeometry(field, kCamera, poses, spec, ws, o), std::invalid_argument);
 }
 
+// The rules that assume a table (TableRules): on a floating object with no table under it, on
+// keeps the grounded-speck exemption's view of the world (the speck is freed, the floor made
+// solid); if_found finds no plane and runs none of them; off never does. With a table under
+// the same object if_found finds it and runs them all.
+TEST(TableRules, WithNoTableTheTableRulesStayOffUnlessForced) {
+  const Eigen::Vector3f c(0.5f, 0.f, 0.06f);
+  const Eigen::AlignedBox3f speck(Eigen::Vector3f(0.45f, -0.07f, 0.09f),
+                                  Eigen::Vector3f(0.456f, -0.064f, 0.096f));
+  const Eigen::AlignedBox3d ws(Eigen::Vector3d(0.4, -0.1, 0.0), Eigen::Vector3d(0.6, 0.1, 0.12));
+  const GridSpec spec = GridSpec::covering(ws.min(), ws.max(), 0.004);
+  const std::vector<Eigen::Isometry3d> poses = ring(c.cast<double>(), 0.35, 0.3, 12);
+  const Eigen::Vector3d in_speck(0.453, -0.067, 0.093), below(0.44, 0.07, -0.006);
+  for (const bool table : {false, true}) {
+    AnalyticField field([&](const Eigen::Vector3f& p) {
+      return (table && p.z() < 0) || (p - c).norm() < 0.04f || speck.contains(p);
+    });
+    ExtractionOptions o;
+    o.carve_floaters = false;
+    o.surface_offset_m = 0;
+    o.unobserved_free = true;  // the rules alone
+    for (const TableRules rules : {TableRules::kOn, TableRules::kIfFound, TableRules::kOff}) {
+      SCOPED_TRACE(std::string(table ? "table, " : "no table, ") + (rules == TableRules::kOn ? "on"
+                                                                    : rules == TableRules::kOff
+                                                                        ? "off"
+                                                                        : "if_found"));
+      o.table_rules = rules;
+      const ExtractionResult r = extractGeometry(field, kCamera, poses, spec, ws, o);
+      const bool applied = rules == TableRules::kOn || (rules == TableRules::kIfFound && table);
+      EXPECT_EQ(r.table_rules_applied, applied);
+      EXPECT_EQ(r.table.found, table && rules != TableRules::kOff);
+      EXPECT_EQ(r.speck_voxels > 0, applied);
+      EXPECT_EQ(r.esdf.sample(in_speck) < 0.f, !applied);
+      if (!table) {
+        EXPECT_EQ(r.floor_voxels > 0, applied);
+        EXPECT_EQ(r.occupancy.sample(below) < 0.f, applied);
+      }
+      EXPECT_LT(r.esdf.sample(c.cast<double>()), -0.03f);  // the object in every case
+      if (!applied) {
+        EXPECT_EQ(r.roof_voxels + r.table_columns, 0);
+      }
+    }
+  }
+}
+
 // A table without density (an untextured top the field did not learn) with a sphere on it: the
 // ESDF knows no table, unless the workspace floor is solid. The rule only adds solid space.
 TEST(WorkspaceFloor, AnUnseenTableTopComesBackAsTheWorkspaceFloor) {

@@ -542,11 +542,34 @@ class BadDataset : public ::testing::Test {
   nlohmann::json original_;
 };
 
-TEST_F(BadDataset, MissingImageNamesFrameAndField) {
-  const std::string e =
-      loadError([](nlohmann::json& j) { j["frames"][1]["file_path"] = "images/nope.png"; });
-  EXPECT_NE(e.find("frames[1].file_path"), std::string::npos) << e;
-  EXPECT_NE(e.find("no such file"), std::string::npos) << e;
+TEST_F(BadDataset, MissingImagesAreSkippedUntilTooFewAreLeft) {
+  // One of three missing: skipped, the other two load (instant-ngp's datasets list frames that
+  // were pruned by hand).
+  nlohmann::json j = original_;
+  j["frames"][1]["file_path"] = "images/nope.png";
+  const auto path = scan_.parent_path() / "one_missing.json";
+  std::ofstream(path) << j.dump();
+  const TrainingData data = loadTrainingData(path, readTransformsJson(path));
+  EXPECT_EQ(data.views.size(), 2u);
+  ASSERT_EQ(data.skipped_frames.size(), 1u);
+  EXPECT_EQ(data.skipped_frames[0], "images/nope.png");
+  // Two of three missing: too few left, and the error says how many and which.
+  const std::string e = loadError([](nlohmann::json& j) {
+    j["frames"][0]["file_path"] = "images/gone.png";
+    j["frames"][1]["file_path"] = "images/nope.png";
+  });
+  EXPECT_NE(e.find("1 of 3 frames have an image; at least 2"), std::string::npos) << e;
+  EXPECT_NE(e.find("images/gone.png"), std::string::npos) << e;
+}
+
+TEST_F(BadDataset, ImageNamesWithoutExtensionFindTheirFile) {
+  // instant-ngp's synthetic scenes list "./train/r_0" for ./train/r_0.png.
+  nlohmann::json j = original_;
+  std::string name = j["frames"][0]["file_path"];
+  j["frames"][0]["file_path"] = name.substr(0, name.rfind('.'));
+  const auto path = scan_.parent_path() / "no_extension.json";
+  std::ofstream(path) << j.dump();
+  EXPECT_EQ(loadTrainingData(path, readTransformsJson(path)).views.size(), 3u);
 }
 
 TEST_F(BadDataset, UnreadableImage) {
@@ -623,6 +646,65 @@ TEST(FrameDownscale, SmallestFactorWithinTheBudget) {
   o.frame_memory_bytes = 1ull << 30;
   const Eigen::AlignedBox3d box(Eigen::Vector3d(0, 0, 0), Eigen::Vector3d(0.3, 0.3, 0.2));
   EXPECT_LT(estimateMemory(o, box, 300, 3840, 2160).frames_bytes, 1.25 * (1ull << 30) + 1);
+}
+
+// A box of any size gets a density grid within the voxel budget, at the voxel it implies; the
+// default tabletop grid is left as it is.
+TEST(GridBudget, ALargeBoxGetsACoarserVoxelAndTheTabletopKeepsItsOwn) {
+  ReconstructOptions o;
+  const Eigen::AlignedBox3d tabletop(Eigen::Vector3d(0.25, -0.3, 0),
+                                     Eigen::Vector3d(0.85, 0.2, 0.18));
+  EXPECT_TRUE(applyGridBudget(o, tabletop).empty());
+  EXPECT_DOUBLE_EQ(o.extraction.mesh_voxel_m, 0.002);
+  // The 3 m box of an instant-ngp scene: 1520^3 voxels at 2 mm.
+  const Eigen::AlignedBox3d room(Eigen::Vector3d::Constant(-1.5), Eigen::Vector3d::Constant(1.5));
+  const std::vector<std::string> said = applyGridBudget(o, room);
+  ASSERT_EQ(said.size(), 1u);
+  EXPECT_NE(said[0].find("over the budget of 134 M (--max-grid-voxels)"), std::string::npos)
+      << said[0];
+  const GridSpec grid = densityGridSpec(esdfGridSpec(o, room), room, o.extraction);
+  EXPECT_LE(uint64_t(grid.size()), o.max_grid_voxels);
+  EXPECT_GT(uint64_t(grid.size()), o.max_grid_voxels / 2);  // not coarser than it needs
+  EXPECT_NEAR(o.extraction.mesh_voxel_m, 0.006, 0.0005);
+  // An --esdf-voxel grid is held to the same budget.
+  ReconstructOptions e;
+  e.esdf_voxel_m = 0.001;
+  ASSERT_EQ(applyGridBudget(e, room).size(), 2u);
+  EXPECT_LE(uint64_t(esdfGridSpec(e, room).size()), e.max_grid_voxels);
+}
+
+// The cameras' common view: a ring looking at one point gives a box about it, sized by what a
+// frame holds at their distance; parallel axes (a forward-facing capture) still give a box ahead.
+TEST(FindWorkspace, RingOfCamerasAndForwardFacingCapture) {
+  ScanDataset d;
+  d.intrinsics = CameraIntrinsics::fromFov(640, 480, 60);
+  const Eigen::Vector3d target(1.0, -2.0, 0.5);
+  for (int i = 0; i < 24; ++i) {
+    const double a = 2 * M_PI * i / 24;
+    ScanFrame f;
+    f.T_base_camera =
+        lookAt(target + Eigen::Vector3d(0.8 * std::cos(a), 0.8 * std::sin(a), 0.6), target);
+    d.frames.push_back(f);
+  }
+  const FoundWorkspace ring = findWorkspace(d);
+  EXPECT_LT((ring.box.center() - target).norm(), 1e-6) << ring.box.center().transpose();
+  // 1 m away, half the 45 deg vertical field of view: a half side of tan(22.5 deg) m.
+  EXPECT_NEAR(0.5 * ring.box.sizes().x(), std::tan(0.5 * 2 * std::atan(240.0 / d.intrinsics.fy)),
+              1e-6);
+  EXPECT_NE(ring.how.find("optical axes"), std::string::npos);
+  // Clipped to instant-ngp's box where the file has one.
+  d.ngp_box = Eigen::AlignedBox3d(Eigen::Vector3d(0, -3, 0.45), Eigen::Vector3d(2, -1, 3));
+  EXPECT_NEAR(findWorkspace(d).box.min().z(), 0.45, 1e-12);
+  ScanDataset fwd;
+  fwd.intrinsics = d.intrinsics;
+  for (int i = 0; i < 5; ++i) {
+    ScanFrame f;
+    f.T_base_camera.translation() = Eigen::Vector3d(0.1 * i, 0, 0);  // all looking along +z
+    fwd.frames.push_back(f);
+  }
+  const FoundWorkspace ahead = findWorkspace(fwd);
+  EXPECT_GT(ahead.box.center().z(), 0.05);
+  EXPECT_NE(ahead.how.find("nearly parallel"), std::string::npos);
 }
 
 class ReducedFrames : public BadDataset {

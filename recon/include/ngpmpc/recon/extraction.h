@@ -50,6 +50,8 @@ struct ExtractionResult {
   int64_t table_columns = 0;   ///< columns whose surface was put on the table plane
   int64_t roof_voxels = 0;     ///< voxels made solid by `roof_fill_density`
   int64_t floor_voxels = 0;    ///< voxels made solid by `workspace_floor`
+  /// Whether the table rules ran (ExtractionOptions::table_rules; kIfFound: a plane was found).
+  bool table_rules_applied = false;
   double open_edge_share = 0;  ///< of the mesh edges inside the workspace
   double seconds_density = 0, seconds_mesh = 0, seconds_visibility = 0, seconds_esdf = 0,
          seconds_floaters = 0;

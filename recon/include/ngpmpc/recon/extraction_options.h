@@ -23,6 +23,15 @@ enum class SurfaceSource {
   kDensity,
 };
 
+/// When the rules that assume a table under the workspace apply (kDensity): the table plane,
+/// roof fill down to it, the speck rule's exemption of parts that reach the grid's bottom face
+/// and the workspace floor.
+enum class TableRules {
+  kOn,       ///< always: the workspace's bottom face stands on a table (ngpmpc's own scans)
+  kIfFound,  ///< only when fitTablePlane finds a plane; otherwise none of them
+  kOff,      ///< never (an object scan with no table)
+};
+
 struct ExtractionOptions {
   double mesh_voxel_m = 0.002;  ///< density sampling for marching cubes
   SurfaceSource surface = SurfaceSource::kDensity;
@@ -77,7 +86,10 @@ struct ExtractionOptions {
   /// tuning seeds 1-2 (docs/SCENE_GENERATOR.md): 1 mm missed 4.3 % of the obstacles' inside.
   double surface_offset_m = 0.0005;
   bool unobserved_free = false;  ///< space no camera saw is occupied unless this is set
-  double margin_m = 0.02;        ///< density grid beyond the ESDF grid and workspace
+  /// `reconstruct` turns kOn into kIfFound for data not known to stand on a table (a workspace
+  /// found automatically, or data with no metric scale).
+  TableRules table_rules = TableRules::kOn;
+  double margin_m = 0.02;  ///< density grid beyond the ESDF grid and workspace
 };
 
 /// The table of every member above.

@@ -17,6 +17,18 @@ struct ReconstructOptions {
   TrainerConfig trainer;
   ExtractionOptions extraction;
   std::optional<Eigen::AlignedBox3d> workspace;  ///< default: the dataset's ngpmpc.workspace
+  /// Find the workspace from the cameras (findWorkspace) instead of reading it; for data that
+  /// declares none (`--workspace auto`).
+  bool auto_workspace = false;
+  /// Metres per unit of the dataset's positions (`--scale`): applied to the camera positions
+  /// before anything else, so that a workspace given by hand is in metres. Data with neither
+  /// an ngpmpc block nor a scale given is taken as not metric.
+  std::optional<double> scale;
+  /// The most voxels the density grid (and an --esdf-voxel grid) may have: over it, the voxel
+  /// is raised until the grid fits, and stderr and report.json say so. 128 M voxels are about
+  /// 1.5 GiB of density grid and work arrays (12 bytes a voxel, estimateMemory); the default
+  /// tabletop grid is 9.5 M.
+  uint64_t max_grid_voxels = 128ull << 20;
   double esdf_voxel_m = 0;    ///< 0: the 300 x 250 x 90 metric grid of the workspace itself
   double esdf_padding_m = 0;  ///< with esdf_voxel_m: grid beyond the workspace
   int holdout_every = 20;     ///< every n-th frame is held out for PSNR (0: none)
@@ -39,6 +51,12 @@ struct ReconstructOptions {
 /// The ESDF grid a reconstruction writes: esdf_voxel_m over the workspace (and its padding), or
 /// the 300 x 250 x 90 metric grid of the workspace itself.
 GridSpec esdfGridSpec(const ReconstructOptions& options, const Eigen::AlignedBox3d& workspace);
+
+/// Raises options.esdf_voxel_m (when set) and options.extraction.mesh_voxel_m until the ESDF
+/// and density grids over `workspace` hold at most options.max_grid_voxels voxels each; returns
+/// one line per change, saying what the grid would have been and the voxel it now has.
+std::vector<std::string> applyGridBudget(ReconstructOptions& options,
+                                         const Eigen::AlignedBox3d& workspace);
 
 /// The factor the images of a reconstruction are reduced by: options.downscale when set, else
 /// the smallest factor whose `frames` decoded images (8-bit RGB) fit options.frame_memory_bytes,
@@ -74,6 +92,22 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
                            const ReconstructOptions& options, const std::filesystem::path& out_dir,
                            const StepCallback& on_step = nullptr,
                            const StageCallback& on_stage = nullptr);
+
+/// A workspace for data that declares none: the region the cameras look at in common. Its
+/// centre is the point nearest every camera's optical axis (least squares; for axes nearly
+/// parallel, a forward-facing capture, the cameras' centroid moved along their mean direction
+/// by their median spread); its half side is the median camera distance to that centre times
+/// the tangent of half the narrower field of view (what fills a typical frame). Clipped to
+/// instant-ngp's box (ScanDataset::ngp_box) when the file has one. With 20 or more sparse
+/// `points` (COLMAP's, nerfstudio's ply_file_path) within twice that half side of the centre,
+/// the box is instead their 2nd to 98th percentile on each axis, grown by a tenth. `how` says
+/// which.
+struct FoundWorkspace {
+  Eigen::AlignedBox3d box;
+  std::string how;
+};
+FoundWorkspace findWorkspace(const ScanDataset& dataset,
+                             const std::vector<Eigen::Vector3d>& points = {});
 
 /// The workspace of a dataset (its ngpmpc.workspace block), or nullopt.
 std::optional<Eigen::AlignedBox3d> datasetWorkspace(const ScanDataset& dataset);

@@ -86,15 +86,19 @@ struct TrainingView {
 };
 
 struct TrainingData {
+  /// The fewest views a dataset may be left with after its missing images are skipped.
+  static constexpr size_t kMinViews = 2;
   CameraIntrinsics intrinsics;
   std::vector<TrainingView> views;
+  std::vector<std::string> skipped_frames;  ///< file_path of each frame without an image
 };
 
-/// Reads and checks every image of a dataset (exists, decodes, 8-bit colour, the intrinsics'
-/// size); errors name the frame and the field. With downscale > 1 every image is reduced by
-/// that factor as it is read (CameraIntrinsics::downscaled; JPEG is decoded at the reduced size
-/// directly), so at most one frame is ever held at full size, and the returned intrinsics are
-/// the reduced ones.
+/// Reads and checks every image of a dataset (decodes, 8-bit colour, the intrinsics' size);
+/// errors name the frame and the field. A frame whose image does not exist is skipped with a
+/// warning (frameImagePath; fewer than kMinViews left is an error). With downscale > 1 every image
+/// is reduced by that factor as it is read (CameraIntrinsics::downscaled; JPEG is decoded at the
+/// reduced size directly), so at most one frame is ever held at full size, and the returned
+/// intrinsics are the reduced ones.
 TrainingData loadTrainingData(const std::filesystem::path& transforms_json,
                               const ScanDataset& dataset, int downscale = 1);
 
