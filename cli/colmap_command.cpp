@@ -37,9 +37,9 @@ std::string lastLine(const std::string& text) {
 }
 
 // Runs one COLMAP step with its log in `log`, printing its latest line every 10 s; throws with
-// the log's tail when it fails.
-void runStep(const std::string& title, const std::vector<std::string>& argv,
-             const std::filesystem::path& log) {
+// the log's tail when it fails, unless `may_fail` (then returns the exit status).
+int runStep(const std::string& title, const std::vector<std::string>& argv,
+            const std::filesystem::path& log, bool may_fail = false) {
   std::printf("colmap %s ...\n", title.c_str());
   const auto start = std::chrono::steady_clock::now();
   ChildProcess p(argv, log.string(), 5.0);
@@ -50,13 +50,14 @@ void runStep(const std::string& title, const std::vector<std::string>& argv,
     std::printf("colmap %s: %.0f s, %s\n", title.c_str(), s, lastLine(p.log()).c_str());
   }
   const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-  if (status != 0) {
+  if (status != 0 && !may_fail) {
     const std::string text = p.log();
     throw std::runtime_error("colmap " + title + " failed (exit status " + std::to_string(status) +
                              ", log " + log.string() +
                              "): " + text.substr(text.size() > 600 ? text.size() - 600 : 0));
   }
-  std::printf("colmap %s: done in %.0f s\n", title.c_str(), s);
+  std::printf("colmap %s: %s in %.0f s\n", title.c_str(), status == 0 ? "done" : "failed", s);
+  return status;
 }
 
 size_t countImages(const std::filesystem::path& dir) {
@@ -79,6 +80,7 @@ Runner addColmapCommand(CLI::App& app) {
   struct Args {
     std::string images, out, model, colmap = "colmap", camera_model = "OPENCV",
                                     matcher = "sequential", intrinsics;
+    std::string align_to;
     double min_registered = 0.5;
   };
   auto a = std::make_shared<Args>();
@@ -104,6 +106,11 @@ Runner addColmapCommand(CLI::App& app) {
                   "least share of the images COLMAP must register")
       ->check(CLI::Range(0.0, 1.0))
       ->capture_default_str();
+  cmd->add_option("--align-to", a->align_to,
+                  "a transforms.json of the same images with metric poses (the arm's forward "
+                  "kinematics): COLMAP's poses are aligned to them (Umeyama with scale) and its "
+                  "ngpmpc block (workspace, frame) is taken over")
+      ->check(CLI::ExistingFile);
   cmd->add_option("--colmap", a->colmap, "the COLMAP program")->capture_default_str();
   return [a] {
     const std::filesystem::path out = a->out, images = std::filesystem::absolute(a->images);
@@ -152,7 +159,8 @@ Runner addColmapCommand(CLI::App& app) {
           map.push_back(o);
           map.push_back("0");
         }
-      runStep("mapping", map, work / "mapping.log");
+      // The mapper fails when it finds no initial pair: that is "none registered", below.
+      const int mapped = runStep("mapping", map, work / "mapping.log", /*may_fail=*/true);
       // The mapper writes one model per connected part (sparse/0, sparse/1, ...): the largest.
       size_t best = 0;
       for (const auto& e : std::filesystem::directory_iterator(work / "sparse")) {
@@ -160,10 +168,15 @@ Runner addColmapCommand(CLI::App& app) {
         const size_t n = readColmapModel(e.path()).images.size();
         if (n > best) best = n, model_dir = e.path();
       }
-      if (model_dir.empty())
-        throw std::runtime_error("colmap mapping: no model (0 of " + std::to_string(total) +
-                                 " images registered; log " + (work / "mapping.log").string() +
-                                 ")");
+      if (model_dir.empty()) {
+        std::ifstream in(work / "mapping.log");
+        std::stringstream log;
+        log << in.rdbuf();
+        throw std::runtime_error("colmap: 0 of " + std::to_string(total) +
+                                 " images registered: the mapper made no model (exit status " +
+                                 std::to_string(mapped) + ", '" + lastLine(log.str()) + "'; log " +
+                                 (work / "mapping.log").string() + ")");
+      }
     }
     const ColmapModel model = readColmapModel(model_dir);
     const size_t registered = model.images.size();
@@ -176,6 +189,25 @@ Runner addColmapCommand(CLI::App& app) {
     const std::string prefix =
         std::filesystem::relative(images, std::filesystem::absolute(out)).generic_string();
     ScanDataset d = colmapToDataset(model, prefix);
+    std::vector<ColmapPoint> points = model.points;
+    if (!a->align_to.empty()) {
+      const ScanDataset reference = readTransformsJson(a->align_to);
+      const PoseAlignment al = alignToReference(d, reference);
+      for (ColmapPoint& p : points) p.xyz = al.apply(p.xyz);
+      for (const char* key : {"workspace", "frame", "units", "scene"})
+        if (reference.extra.contains(key)) d.extra[key] = reference.extra[key];
+      d.extra["alignment"] = {{"reference", a->align_to},
+                              {"matched", al.matched},
+                              {"scale", al.scale},
+                              {"mean_position_residual_m", al.mean_position_m},
+                              {"max_position_residual_m", al.max_position_m},
+                              {"mean_rotation_residual_deg", al.mean_rotation_deg}};
+      std::printf(
+          "aligned to %s: %d cameras matched, scale %.5f, camera centres within %.2f mm mean "
+          "(%.2f mm max) and %.3f deg of the reference\n",
+          a->align_to.c_str(), al.matched, al.scale, 1e3 * al.mean_position_m,
+          1e3 * al.max_position_m, al.mean_rotation_deg);
+    }
     double error = 0;
     for (const ColmapPoint& p : model.points) error += p.error;
     d.extra["colmap"] = {{"model", model_dir.string()},
@@ -184,7 +216,7 @@ Runner addColmapCommand(CLI::App& app) {
                          {"points", model.points.size()},
                          {"mean_reprojection_error_px",
                           model.points.empty() ? 0.0 : error / double(model.points.size())}};
-    writePointsPly(out / "sparse_pc.ply", model.points);
+    writePointsPly(out / "sparse_pc.ply", points);
     writeTransformsJson(out / "transforms.json", d);
     {
       // nerfstudio's key for the sparse points, so that `--workspace auto` can use them.
@@ -198,11 +230,13 @@ Runner addColmapCommand(CLI::App& app) {
     }
     std::printf(
         "colmap: %zu of %zu images registered, %zu points (mean reprojection error %.2f px), "
-        "camera %s %dx%d fx %.1f -> %s (not metric: reconstruct with --scale or a board)\n",
+        "camera %s %dx%d fx %.1f -> %s%s\n",
         registered, total, model.points.size(),
         model.points.empty() ? 0.0 : error / double(model.points.size()),
         model.cameras.at(model.images.front().camera_id).model.c_str(), d.intrinsics.width,
-        d.intrinsics.height, d.intrinsics.fx, (out / "transforms.json").c_str());
+        d.intrinsics.height, d.intrinsics.fx, (out / "transforms.json").c_str(),
+        a->align_to.empty() ? " (not metric: reconstruct with --scale, or align with --align-to)"
+                            : "");
   };
 }
 

@@ -3,9 +3,11 @@
 
 #include <gtest/gtest.h>
 
+#include <Eigen/Core>
 #include <array>
 #include <cstdio>
 #include <fstream>
+#include <map>
 #include <nlohmann/json.hpp>
 #include <sstream>
 
@@ -367,6 +369,73 @@ TEST(Cli, ForeignDatasetWithAutoWorkspaceAndNoSurfaceIsAnError) {
   EXPECT_NE(r.output.find("no surface in the workspace (mesh of 0 triangles"), std::string::npos)
       << r.output;
   EXPECT_FALSE(std::filesystem::exists(out / "esdf.vdb"));
+}
+
+// Camera centres by image file name.
+std::map<std::string, Eigen::Vector3d> centres(const nlohmann::json& transforms) {
+  std::map<std::string, Eigen::Vector3d> c;
+  for (const auto& f : transforms["frames"]) {
+    const auto& m = f["transform_matrix"];
+    c[std::filesystem::path(std::string(f["file_path"])).filename().string()] =
+        Eigen::Vector3d(double(m[0][3]), double(m[1][3]), double(m[2][3]));
+  }
+  return c;
+}
+
+// COLMAP poses a rendered scan that has no poses of its own; aligned to the arm's (noisy) poses
+// the camera centres land within 5 mm of the truth on average. Both of COLMAP's own model
+// formats import the same; a folder where COLMAP registers nothing is an error that says so.
+TEST(Cli, ColmapPosesAScanAndAlignsItToTheArm) {
+  if (system("command -v colmap > /dev/null") != 0)
+    GTEST_SKIP() << "colmap is not installed (deploy/install-deps.sh installs it)";
+  const auto dir = kOut / "colmap";
+  std::filesystem::remove_all(dir);
+  Result r = run("render " + kScenes + "tabletop-1.json --out " + (dir / "scan").string() +
+                 " --views 24 --profile realistic --true-poses");
+  ASSERT_EQ(r.status, 0) << r.output;
+  r = run("colmap " + (dir / "scan" / "images").string() + " --out " + (dir / "posed").string() +
+          " --align-to " + (dir / "scan" / "transforms.json").string());
+  ASSERT_EQ(r.status, 0) << r.output;
+  EXPECT_NE(r.output.find("colmap: 24 of 24 images registered"), std::string::npos) << r.output;
+  const nlohmann::json posed = readJson(dir / "posed" / "transforms.json");
+  EXPECT_EQ(posed["camera_model"], "OPENCV");
+  EXPECT_EQ(posed["ply_file_path"], "sparse_pc.ply");
+  EXPECT_EQ(posed["ngpmpc"]["workspace"],
+            readJson(dir / "scan" / "transforms.json")["ngpmpc"]["workspace"]);
+  const auto truth = centres(readJson(dir / "scan" / "transforms_true.json"));
+  const auto aligned = centres(posed);
+  ASSERT_EQ(aligned.size(), 24u);
+  double mean = 0;
+  for (const auto& [name, c] : aligned) mean += (c - truth.at(name)).norm() / 24;
+  RecordProperty("mean_centre_error_mm", std::to_string(1e3 * mean));
+  EXPECT_LT(mean, 0.005);
+  EXPECT_LT(double(posed["ngpmpc"]["alignment"]["mean_position_residual_m"]), 0.005);
+  // The same model in COLMAP's text format, written by COLMAP, imports to the same poses.
+  const std::string model = (dir / "posed" / "colmap" / "sparse" / "0").string();
+  std::filesystem::create_directories(dir / "text");
+  ASSERT_EQ(system(("colmap model_converter --input_path " + model + " --output_path " +
+                    (dir / "text").string() + " --output_type TXT > /dev/null 2>&1")
+                       .c_str()),
+            0);
+  r = run("colmap " + (dir / "scan" / "images").string() + " --out " + (dir / "imported").string() +
+          " --model " + (dir / "text").string() + " --align-to " +
+          (dir / "scan" / "transforms.json").string());
+  ASSERT_EQ(r.status, 0) << r.output;
+  const auto imported = centres(readJson(dir / "imported" / "transforms.json"));
+  for (const auto& [name, c] : aligned) EXPECT_LT((c - imported.at(name)).norm(), 1e-6) << name;
+  // Images COLMAP cannot register (four copies of one view: no baseline to triangulate): a
+  // clear error with the count.
+  std::filesystem::create_directories(dir / "grey");
+  for (int i = 0; i < 4; ++i)
+    std::filesystem::copy_file(dir / "scan" / "images" / "0000.jpg",
+                               dir / "grey" / ("g" + std::to_string(i) + ".jpg"));
+  r = run("colmap " + (dir / "grey").string() + " --out " + (dir / "grey_out").string());
+  EXPECT_EQ(r.status, 1) << r.output;
+  EXPECT_NE(r.output.find("of 4 images registered"), std::string::npos) << r.output;
+  r = run("colmap " + (dir / "grey").string() + " --out " + (dir / "grey_out").string() +
+          " --colmap /nonexistent/colmap");
+  EXPECT_NE(r.output.find("not found (Debian: apt-get install colmap)"), std::string::npos)
+      << r.output;
 }
 
 }  // namespace

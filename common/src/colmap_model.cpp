@@ -1,5 +1,8 @@
 #include "ngpmpc/common/colmap_model.h"
 
+#include <Eigen/Eigenvalues>
+#include <Eigen/Geometry>
+#include <Eigen/SVD>
 #include <algorithm>
 #include <cmath>
 #include <cstring>
@@ -354,6 +357,65 @@ ScanDataset colmapToDataset(const ColmapModel& m, const std::string& image_prefi
     d.frames.push_back(f);
   }
   return d;
+}
+
+Eigen::Isometry3d PoseAlignment::apply(const Eigen::Isometry3d& T) const {
+  Eigen::Isometry3d out = Eigen::Isometry3d::Identity();
+  out.linear() = R * T.linear();
+  out.translation() = apply(Eigen::Vector3d(T.translation()));
+  return out;
+}
+
+PoseAlignment alignToReference(ScanDataset& d, const ScanDataset& reference) {
+  std::map<std::string, const ScanFrame*> by_name;
+  for (const ScanFrame& f : reference.frames)
+    by_name[std::filesystem::path(f.file_path).filename().string()] = &f;
+  std::vector<std::pair<const ScanFrame*, ScanFrame*>> pairs;
+  for (ScanFrame& f : d.frames) {
+    const auto it = by_name.find(std::filesystem::path(f.file_path).filename().string());
+    if (it != by_name.end()) pairs.emplace_back(it->second, &f);
+  }
+  if (pairs.size() < 3)
+    throw std::runtime_error("alignment: " + std::to_string(pairs.size()) +
+                             " frames match the reference by image file name; at least 3 are "
+                             "needed");
+  // Umeyama (1991): the similarity that best maps the centres `src` onto `dst` in least squares.
+  const double n = double(pairs.size());
+  Eigen::Vector3d mu_s = Eigen::Vector3d::Zero(), mu_d = Eigen::Vector3d::Zero();
+  for (const auto& [ref, f] : pairs) {
+    mu_s += f->T_base_camera.translation() / n;
+    mu_d += ref->T_base_camera.translation() / n;
+  }
+  Eigen::Matrix3d cov = Eigen::Matrix3d::Zero(), spread = Eigen::Matrix3d::Zero();
+  double var_s = 0;
+  for (const auto& [ref, f] : pairs) {
+    const Eigen::Vector3d s = f->T_base_camera.translation() - mu_s;
+    const Eigen::Vector3d d = ref->T_base_camera.translation() - mu_d;
+    cov += d * s.transpose() / n;
+    spread += s * s.transpose() / n;
+    var_s += s.squaredNorm() / n;
+  }
+  // The centres must span a plane at least.
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(spread);
+  if (!(eig.eigenvalues()[1] > 1e-12 * std::max(eig.eigenvalues()[2], 1e-300)))
+    throw std::runtime_error("alignment: the matched camera centres are collinear");
+  const Eigen::JacobiSVD<Eigen::Matrix3d> svd(cov, Eigen::ComputeFullU | Eigen::ComputeFullV);
+  Eigen::Matrix3d S = Eigen::Matrix3d::Identity();
+  if (svd.matrixU().determinant() * svd.matrixV().determinant() < 0) S(2, 2) = -1;
+  PoseAlignment a;
+  a.R = svd.matrixU() * S * svd.matrixV().transpose();
+  a.scale = (svd.singularValues().asDiagonal() * S).trace() / var_s;
+  a.t = mu_d - a.scale * a.R * mu_s;
+  a.matched = int(pairs.size());
+  for (ScanFrame& f : d.frames) f.T_base_camera = a.apply(f.T_base_camera);
+  for (const auto& [ref, f] : pairs) {
+    const double e = (f->T_base_camera.translation() - ref->T_base_camera.translation()).norm();
+    a.mean_position_m += e / double(pairs.size());
+    a.max_position_m = std::max(a.max_position_m, e);
+    const Eigen::AngleAxisd r(ref->T_base_camera.linear().transpose() * f->T_base_camera.linear());
+    a.mean_rotation_deg += r.angle() * 180.0 / M_PI / double(pairs.size());
+  }
+  return a;
 }
 
 void writePointsPly(const std::filesystem::path& path, const std::vector<ColmapPoint>& points) {

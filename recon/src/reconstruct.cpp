@@ -450,6 +450,7 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
       {"source", workspace_source}};
   report["scale"] = o.scale ? nlohmann::json(*o.scale) : nlohmann::json();
   report["metric"] = metric;
+  if (dataset.extra.contains("alignment")) report["alignment"] = dataset.extra["alignment"];
   report["table_rules_applied"] = geo.table_rules_applied;
   report["esdf_grid"] = {
       {"origin", {esdf_spec.origin_m.x(), esdf_spec.origin_m.y(), esdf_spec.origin_m.z()}},

@@ -65,6 +65,24 @@ CameraIntrinsics colmapIntrinsics(const ColmapCamera& camera);
 /// relative to where transforms.json will be written), poses camera-to-world.
 ScanDataset colmapToDataset(const ColmapModel& model, const std::string& image_prefix);
 
+/// A similarity transform x' = scale R x + t that puts one set of camera poses onto another
+/// (Umeyama's least squares on the camera centres), with the residuals after it.
+struct PoseAlignment {
+  double scale = 1;
+  Eigen::Matrix3d R = Eigen::Matrix3d::Identity();
+  Eigen::Vector3d t = Eigen::Vector3d::Zero();
+  int matched = 0;
+  double mean_position_m = 0, max_position_m = 0;  ///< camera centres after the alignment
+  double mean_rotation_deg = 0;                    ///< camera orientations after it
+  Eigen::Isometry3d apply(const Eigen::Isometry3d& T_world_camera) const;
+  Eigen::Vector3d apply(const Eigen::Vector3d& p) const { return scale * (R * p) + t; }
+};
+
+/// Aligns `dataset`'s poses to `reference`'s (e.g. COLMAP's to the arm's forward kinematics),
+/// matching frames by the file name of their image (the folders may differ), and applies it to
+/// `dataset`. Throws when fewer than 3 frames match or their centres are (nearly) collinear.
+PoseAlignment alignToReference(ScanDataset& dataset, const ScanDataset& reference);
+
 /// Points as a binary little-endian PLY (float x, y, z; uchar red, green, blue), as nerfstudio's
 /// sparse_pc.ply; and back (ASCII or binary little-endian, any float or integer property types,
 /// x, y and z required).
