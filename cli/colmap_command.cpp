@@ -5,6 +5,7 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
@@ -13,6 +14,7 @@
 #include "commands.h"
 #include "ngpmpc/common/child_process.h"
 #include "ngpmpc/common/colmap_model.h"
+#include "ngpmpc/robot/hand_eye.h"
 
 namespace ngpmpc::cli {
 namespace {
@@ -60,6 +62,19 @@ int runStep(const std::string& title, const std::vector<std::string>& argv,
   return status;
 }
 
+std::vector<double> numbers(const std::string& text, const std::string& flag) {
+  std::vector<double> v;
+  std::stringstream ss(text);
+  for (std::string item; std::getline(ss, item, ',');) {
+    char* end = nullptr;
+    const double x = std::strtod(item.c_str(), &end);
+    if (item.empty() || *end != '\0' || !std::isfinite(x))
+      throw std::runtime_error(flag + ": '" + item + "' is not a number");
+    v.push_back(x);
+  }
+  return v;
+}
+
 size_t countImages(const std::filesystem::path& dir) {
   size_t n = 0;
   for (const auto& e : std::filesystem::recursive_directory_iterator(dir)) {
@@ -80,7 +95,7 @@ Runner addColmapCommand(CLI::App& app) {
   struct Args {
     std::string images, out, model, colmap = "colmap", camera_model = "OPENCV",
                                     matcher = "sequential", intrinsics;
-    std::string align_to;
+    std::string align_to, board, board_pose;
     double min_registered = 0.5;
   };
   auto a = std::make_shared<Args>();
@@ -111,8 +126,19 @@ Runner addColmapCommand(CLI::App& app) {
                   "kinematics): COLMAP's poses are aligned to them (Umeyama with scale) and its "
                   "ngpmpc block (workspace, frame) is taken over")
       ->check(CLI::ExistingFile);
+  cmd->add_option("--board", a->board,
+                  "a ChArUco board seen in the images gives the metric frame: "
+                  "SQUARES_X,SQUARES_Y,SQUARE_M,MARKER_M[,DICTIONARY] (OpenCV's aruco; the "
+                  "dictionary as cv::aruco's number, default 6: DICT_5X5_250)");
+  cmd->add_option("--board-pose", a->board_pose,
+                  "with --board: where the board lies in the robot base frame, "
+                  "x,y,z,qx,qy,qz,qw (metres; OpenCV's board frame); default: the board's frame");
   cmd->add_option("--colmap", a->colmap, "the COLMAP program")->capture_default_str();
   return [a] {
+    if (!a->align_to.empty() && !a->board.empty())
+      throw std::runtime_error("--align-to and --board: give one metric frame, not both");
+    if (!a->board_pose.empty() && a->board.empty())
+      throw std::runtime_error("--board-pose needs --board");
     const std::filesystem::path out = a->out, images = std::filesystem::absolute(a->images);
     std::filesystem::create_directories(out);
     const size_t total = countImages(images);
@@ -190,23 +216,51 @@ Runner addColmapCommand(CLI::App& app) {
         std::filesystem::relative(images, std::filesystem::absolute(out)).generic_string();
     ScanDataset d = colmapToDataset(model, prefix);
     std::vector<ColmapPoint> points = model.points;
-    if (!a->align_to.empty()) {
-      const ScanDataset reference = readTransformsJson(a->align_to);
-      const PoseAlignment al = alignToReference(d, reference);
+    // A metric frame, from the arm's poses or a board: the poses are aligned, the points follow.
+    const auto record = [&](const PoseAlignment& al, const std::string& reference) {
       for (ColmapPoint& p : points) p.xyz = al.apply(p.xyz);
-      for (const char* key : {"workspace", "frame", "units", "scene"})
-        if (reference.extra.contains(key)) d.extra[key] = reference.extra[key];
-      d.extra["alignment"] = {{"reference", a->align_to},
+      d.extra["alignment"] = {{"reference", reference},
                               {"matched", al.matched},
                               {"scale", al.scale},
                               {"mean_position_residual_m", al.mean_position_m},
                               {"max_position_residual_m", al.max_position_m},
                               {"mean_rotation_residual_deg", al.mean_rotation_deg}};
       std::printf(
-          "aligned to %s: %d cameras matched, scale %.5f, camera centres within %.2f mm mean "
-          "(%.2f mm max) and %.3f deg of the reference\n",
-          a->align_to.c_str(), al.matched, al.scale, 1e3 * al.mean_position_m,
+          "aligned to %s: %d of %zu cameras matched, scale %.5f, camera centres within %.2f mm "
+          "mean (%.2f mm max) and %.3f deg of the reference\n",
+          reference.c_str(), al.matched, d.frames.size(), al.scale, 1e3 * al.mean_position_m,
           1e3 * al.max_position_m, al.mean_rotation_deg);
+    };
+    if (!a->align_to.empty()) {
+      const ScanDataset reference = readTransformsJson(a->align_to);
+      record(alignToReference(d, reference), a->align_to);
+      for (const char* key : {"workspace", "frame", "units", "scene"})
+        if (reference.extra.contains(key)) d.extra[key] = reference.extra[key];
+    }
+    if (!a->board.empty()) {
+      robot::CharucoBoardSpec spec;
+      const std::vector<double> v = numbers(a->board, "--board");
+      if (v.size() != 4 && v.size() != 5)
+        throw std::runtime_error("--board: expected SQUARES_X,SQUARES_Y,SQUARE_M,MARKER_M[,DICT]");
+      spec.squares_x = int(v[0]);
+      spec.squares_y = int(v[1]);
+      spec.square_m = v[2];
+      spec.marker_m = v[3];
+      if (v.size() == 5) spec.dictionary = int(v[4]);
+      if (const std::string e = spec.validate(); !e.empty()) throw std::runtime_error("--" + e);
+      Eigen::Isometry3d T_base_board = Eigen::Isometry3d::Identity();
+      if (!a->board_pose.empty()) {
+        const std::vector<double> p = numbers(a->board_pose, "--board-pose");
+        if (p.size() != 7) throw std::runtime_error("--board-pose: expected x,y,z,qx,qy,qz,qw");
+        const Eigen::Quaterniond q(p[6], p[3], p[4], p[5]);
+        if (!(std::abs(q.norm() - 1) < 1e-3))
+          throw std::runtime_error("--board-pose: the quaternion is not of unit length");
+        T_base_board.linear() = q.toRotationMatrix();
+        T_base_board.translation() = Eigen::Vector3d(p[0], p[1], p[2]);
+      }
+      record(robot::alignToBoard(d, out, spec, T_base_board), "the ChArUco board " + a->board);
+      d.extra["frame"] = a->board_pose.empty() ? "ChArUco board" : "robot base";
+      d.extra["units"] = "metres";
     }
     double error = 0;
     for (const ColmapPoint& p : model.points) error += p.error;
@@ -235,8 +289,9 @@ Runner addColmapCommand(CLI::App& app) {
         model.points.empty() ? 0.0 : error / double(model.points.size()),
         model.cameras.at(model.images.front().camera_id).model.c_str(), d.intrinsics.width,
         d.intrinsics.height, d.intrinsics.fx, (out / "transforms.json").c_str(),
-        a->align_to.empty() ? " (not metric: reconstruct with --scale, or align with --align-to)"
-                            : "");
+        a->align_to.empty() && a->board.empty()
+            ? " (not metric: reconstruct with --scale, or align with --align-to or --board)"
+            : "");
   };
 }
 

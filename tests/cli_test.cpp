@@ -298,8 +298,9 @@ TEST(Cli, ReconstructWritesMeshEsdfAndReport) {
   EXPECT_DOUBLE_EQ(double(rep["extraction"]["surface_offset_m"]), 0.0005);
   for (const char* key : {"found", "z_m", "support", "rms_m", "columns_flattened"})
     EXPECT_TRUE(rep["table_plane"].contains(key)) << key;
-  for (const char* f : {"mesh.ply", "esdf.vdb", "esdf.esdf"})
+  for (const char* f : {"mesh.ply", "esdf.vdb", "esdf.esdf", "held_out.png"})
     EXPECT_TRUE(std::filesystem::exists(out / f)) << f;
+  EXPECT_EQ(rep["held_out_image"]["file"], "held_out.png");
   // Bad input: a missing dataset, a malformed workspace, a bad option value.
   r = run("reconstruct /nonexistent/transforms.json --out " + out.string());
   EXPECT_NE(r.status, 0);
@@ -397,6 +398,7 @@ TEST(Cli, ColmapPosesAScanAndAlignsItToTheArm) {
           " --align-to " + (dir / "scan" / "transforms.json").string());
   ASSERT_EQ(r.status, 0) << r.output;
   EXPECT_NE(r.output.find("colmap: 24 of 24 images registered"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("24 of 24 cameras matched"), std::string::npos) << r.output;
   const nlohmann::json posed = readJson(dir / "posed" / "transforms.json");
   EXPECT_EQ(posed["camera_model"], "OPENCV");
   EXPECT_EQ(posed["ply_file_path"], "sparse_pc.ply");

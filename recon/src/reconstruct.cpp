@@ -10,6 +10,10 @@
 #include <unistd.h>
 
 #include <Eigen/Eigenvalues>
+#include <cstring>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 
 #include "ngpmpc/common/colmap_model.h"
 #include "ngpmpc/common/esdf_vdb.h"
@@ -121,30 +125,44 @@ std::optional<Eigen::AlignedBox3d> datasetWorkspace(const ScanDataset& d) {
   return Eigen::AlignedBox3d(vec("min"), vec("max"));
 }
 
+cv::Mat renderView(const RadianceFieldTrainer& field, const CameraIntrinsics& k,
+                   const Eigen::Isometry3d& T_base_camera, int stride) {
+  const int cols = (k.width - stride / 2 + stride - 1) / stride,
+            rows = (k.height - stride / 2 + stride - 1) / stride;
+  std::vector<float> o, d;
+  for (int y = stride / 2; y < k.height; y += stride)
+    for (int x = stride / 2; x < k.width; x += stride) {
+      const Eigen::Vector3d dir =
+          T_base_camera.linear() * k.ray(Eigen::Vector2d(x + 0.5, y + 0.5)).normalized();
+      for (int a = 0; a < 3; ++a) {
+        o.push_back(float(T_base_camera.translation()[a]));
+        d.push_back(float(dir[a]));
+      }
+    }
+  std::vector<float> rgb(o.size());
+  field.render(o.data(), d.data(), int64_t(o.size() / 3), rgb.data(), nullptr);
+  cv::Mat image(rows, cols, CV_32FC3);
+  std::memcpy(image.ptr<float>(), rgb.data(), rgb.size() * sizeof(float));
+  return image;
+}
+
 double heldOutPsnr(const RadianceFieldTrainer& field, const CameraIntrinsics& k,
                    const std::vector<TrainingView>& views, int stride) {
   double se = 0;
   int64_t count = 0;
   for (const TrainingView& v : views) {
-    std::vector<float> o, d, target;
-    for (int y = stride / 2; y < k.height; y += stride)
-      for (int x = stride / 2; x < k.width; x += stride) {
-        const Eigen::Vector3d dir =
-            v.T_base_camera.linear() * k.ray(Eigen::Vector2d(x + 0.5, y + 0.5)).normalized();
-        const cv::Vec3b px = v.rgb.at<cv::Vec3b>(y, x);
+    const cv::Mat image = renderView(field, k, v.T_base_camera, stride);
+    for (int r = 0; r < image.rows; ++r)
+      for (int c = 0; c < image.cols; ++c) {
+        const cv::Vec3f px = image.at<cv::Vec3f>(r, c);
+        const cv::Vec3b truth =
+            v.rgb.at<cv::Vec3b>(stride / 2 + r * stride, stride / 2 + c * stride);
         for (int a = 0; a < 3; ++a) {
-          o.push_back(float(v.T_base_camera.translation()[a]));
-          d.push_back(float(dir[a]));
-          target.push_back(float(px[a]) / 255.f);
+          const double e = std::clamp(px[a], 0.f, 1.f) - truth[a] / 255.0;
+          se += e * e;
         }
       }
-    std::vector<float> rgb(o.size());
-    field.render(o.data(), d.data(), int64_t(o.size() / 3), rgb.data(), nullptr);
-    for (size_t i = 0; i < rgb.size(); ++i) {
-      const double e = std::clamp(rgb[i], 0.f, 1.f) - target[i];
-      se += e * e;
-    }
-    count += int64_t(rgb.size());
+    count += 3 * int64_t(image.total());
   }
   return count ? -10.0 * std::log10(std::max(se / double(count), 1e-12)) : 0.0;
 }
@@ -386,6 +404,21 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
   if (on_stage) on_stage("held_out_psnr");
   const double psnr = held_out.empty() ? std::nan("") : heldOutPsnr(*trainer, camera, held_out, 4);
   timings["held_out_psnr_s"] = since(t0);
+  if (!held_out.empty()) {
+    // The first held-out view beside its photo, at half resolution: how the field looks from a
+    // view it was not trained on.
+    t0 = Clock::now();
+    const TrainingView& v = held_out.front();
+    cv::Mat render = renderView(*trainer, camera, v.T_base_camera, 2), out8, photo, pair;
+    render.convertTo(out8, CV_8UC3, 255.0);
+    cv::resize(v.rgb, photo, out8.size(), 0, 0, cv::INTER_AREA);
+    cv::hconcat(photo, out8, pair);
+    cv::cvtColor(pair, pair, cv::COLOR_RGB2BGR);
+    if (!cv::imwrite((out_dir / "held_out.png").string(), pair))
+      throw std::runtime_error((out_dir / "held_out.png").string() + ": write failed");
+    report["held_out_image"] = {{"file", "held_out.png"}, {"view", v.name}};
+    timings["held_out_image_s"] = since(t0);
+  }
 
   // Geometry: the density, then the extraction chain on it (extractGeometry's two halves, with a
   // stage boundary between them).

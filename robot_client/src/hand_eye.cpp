@@ -7,6 +7,7 @@
 #include <opencv2/aruco/charuco.hpp>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/core/eigen.hpp>
+#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
 namespace ngpmpc::robot {
@@ -56,39 +57,75 @@ cv::Mat charucoBoardImage(const CharucoBoardSpec& spec, int px, cv::Matx33d* pix
   return img;
 }
 
-HandEyeResult calibrateHandEye(const std::vector<HandEyeView>& views, const CameraIntrinsics& k,
-                               const CharucoBoardSpec& spec) {
-  if (const std::string e = spec.validate(); !e.empty()) throw std::invalid_argument(e);
+std::optional<Eigen::Isometry3d> boardPoseInCamera(const cv::Mat& image, const CameraIntrinsics& k,
+                                                   const CharucoBoardSpec& spec) {
   const auto board = makeBoard(spec);
   const cv::Matx33d K(k.fx, 0, k.cx - 0.5, 0, k.fy, k.cy - 0.5, 0, 0, 1);  // OpenCV: centre at 0
   const cv::Mat dist = (cv::Mat_<double>(1, 5) << k.k1, k.k2, k.p1, k.p2, k.k3);
+  cv::Mat grey = image;
+  if (grey.channels() == 3) cv::cvtColor(image, grey, cv::COLOR_BGR2GRAY);
+  std::vector<int> ids;
+  std::vector<std::vector<cv::Point2f>> corners;
+  cv::aruco::detectMarkers(grey, board->dictionary, corners, ids);
+  std::vector<cv::Point2f> charuco_corners;
+  std::vector<int> charuco_ids;
+  if (!ids.empty())
+    cv::aruco::interpolateCornersCharuco(corners, ids, grey, board, charuco_corners, charuco_ids, K,
+                                         dist);
+  cv::Vec3d rvec, tvec;
+  if (charuco_ids.size() < 8 || !cv::aruco::estimatePoseCharucoBoard(charuco_corners, charuco_ids,
+                                                                     board, K, dist, rvec, tvec))
+    return std::nullopt;
+  cv::Mat R;
+  cv::Rodrigues(rvec, R);
+  Eigen::Matrix3d Re;
+  cv::cv2eigen(R, Re);
+  Eigen::Isometry3d Tcb = Eigen::Isometry3d::Identity();
+  Tcb.linear() = Re;
+  Tcb.translation() = Eigen::Vector3d(tvec[0], tvec[1], tvec[2]);
+  return Tcb;
+}
+
+PoseAlignment alignToBoard(ScanDataset& dataset, const std::filesystem::path& dir,
+                           const CharucoBoardSpec& board, const Eigen::Isometry3d& T_base_board) {
+  if (const std::string e = board.validate(); !e.empty()) throw std::invalid_argument(e);
+  ScanDataset reference;
+  reference.intrinsics = dataset.intrinsics;
+  for (const ScanFrame& f : dataset.frames) {
+    const std::optional<std::filesystem::path> path = frameImagePath(dir, f.file_path);
+    if (!path) continue;
+    const cv::Mat grey = cv::imread(path->string(), cv::IMREAD_GRAYSCALE);
+    if (grey.empty()) continue;
+    const std::optional<Eigen::Isometry3d> T_cam_board =
+        boardPoseInCamera(grey, dataset.intrinsics, board);
+    if (!T_cam_board) continue;
+    ScanFrame ref = f;
+    ref.T_base_camera = T_base_board * T_cam_board->inverse();
+    reference.frames.push_back(ref);
+  }
+  if (reference.frames.size() < 3)
+    throw std::runtime_error("board: found in " + std::to_string(reference.frames.size()) + " of " +
+                             std::to_string(dataset.frames.size()) +
+                             " images; at least 3 are needed (8 corners or more each)");
+  return alignToReference(dataset, reference);
+}
+
+HandEyeResult calibrateHandEye(const std::vector<HandEyeView>& views, const CameraIntrinsics& k,
+                               const CharucoBoardSpec& spec) {
+  if (const std::string e = spec.validate(); !e.empty()) throw std::invalid_argument(e);
   HandEyeResult r;
   std::vector<cv::Mat> R_gripper, t_gripper, R_target, t_target;
   std::vector<Eigen::Isometry3d> T_base_tcp, T_cam_board;
   for (size_t v = 0; v < views.size(); ++v) {
-    cv::Mat grey = views[v].image;
-    if (grey.channels() == 3) cv::cvtColor(views[v].image, grey, cv::COLOR_BGR2GRAY);
-    std::vector<int> ids;
-    std::vector<std::vector<cv::Point2f>> corners;
-    cv::aruco::detectMarkers(grey, board->dictionary, corners, ids);
-    std::vector<cv::Point2f> charuco_corners;
-    std::vector<int> charuco_ids;
-    if (!ids.empty())
-      cv::aruco::interpolateCornersCharuco(corners, ids, grey, board, charuco_corners, charuco_ids,
-                                           K, dist);
-    cv::Vec3d rvec, tvec;
-    if (charuco_ids.size() < 8 || !cv::aruco::estimatePoseCharucoBoard(
-                                      charuco_corners, charuco_ids, board, K, dist, rvec, tvec)) {
+    const std::optional<Eigen::Isometry3d> found = boardPoseInCamera(views[v].image, k, spec);
+    if (!found) {
       r.rejected.push_back(int(v));
       continue;
     }
-    cv::Mat R;
-    cv::Rodrigues(rvec, R);
-    Eigen::Matrix3d Re;
-    cv::cv2eigen(R, Re);
-    Eigen::Isometry3d Tcb = Eigen::Isometry3d::Identity();
-    Tcb.linear() = Re;
-    Tcb.translation() = Eigen::Vector3d(tvec[0], tvec[1], tvec[2]);
+    const Eigen::Isometry3d& Tcb = *found;
+    cv::Mat R, tvec;
+    cv::eigen2cv(Eigen::Matrix3d(Tcb.linear()), R);
+    cv::eigen2cv(Eigen::Vector3d(Tcb.translation()), tvec);
     T_cam_board.push_back(Tcb);
     T_base_tcp.push_back(views[v].T_base_tcp);
     cv::Mat Rg, tg;
@@ -97,7 +134,7 @@ HandEyeResult calibrateHandEye(const std::vector<HandEyeView>& views, const Came
     R_gripper.push_back(Rg);
     t_gripper.push_back(tg);
     R_target.push_back(R);
-    t_target.push_back(cv::Mat(tvec));
+    t_target.push_back(tvec);
   }
   r.views_used = int(T_cam_board.size());
   if (r.views_used < 3)

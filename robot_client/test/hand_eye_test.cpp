@@ -6,6 +6,7 @@
 
 #include <filesystem>
 #include <fstream>
+#include <opencv2/imgcodecs.hpp>
 
 #include "ngpmpc/robot/hand_eye.h"
 #include "ngpmpc/robot/scan_planner.h"
@@ -105,4 +106,51 @@ TEST(HandEye, ConfigEntryRoundTripAndErrors) {
               std::string::npos);
   }
   fs::remove_all(dir);
+}
+
+// Poses in no metric frame (COLMAP's: a tenth of the scale, turned and moved) come back in the
+// robot base frame from the board the images show: camera centres within 2 mm of the truth.
+TEST(BoardFrame, PutsUnscaledPosesInTheBaseFrame) {
+  const sim::BoardViewsOptions o = boardScene(12);
+  const std::vector<sim::BoardView> rendered = sim::renderBoardViews(o);
+  const fs::path dir = fs::temp_directory_path() / "ngpmpc_board_frame";
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  Eigen::Isometry3d arbitrary = Eigen::Isometry3d::Identity();
+  arbitrary.rotate(Eigen::AngleAxisd(1.1, Eigen::Vector3d(0.3, -1, 0.5).normalized()));
+  arbitrary.translation() = Eigen::Vector3d(2, -1, 0.4);
+  const double scale = 0.1;
+  ScanDataset d;
+  d.intrinsics = o.intrinsics;
+  for (size_t v = 0; v < rendered.size(); ++v) {
+    const std::string name = "view" + std::to_string(v) + ".png";
+    cv::imwrite((dir / name).string(), rendered[v].image);
+    ScanFrame f;
+    f.file_path = name;
+    f.T_base_camera = arbitrary * rendered[v].T_base_camera;
+    f.T_base_camera.translation() = scale * (arbitrary * rendered[v].T_base_camera.translation());
+    d.frames.push_back(f);
+  }
+  const PoseAlignment a = robot::alignToBoard(d, dir, o.board, o.T_base_board);
+  EXPECT_EQ(a.matched, 12);
+  EXPECT_NEAR(a.scale, 1 / scale, 0.02 / scale);
+  double worst = 0;
+  for (size_t v = 0; v < rendered.size(); ++v)
+    worst = std::max(
+        worst,
+        (d.frames[v].T_base_camera.translation() - rendered[v].T_base_camera.translation()).norm());
+  std::printf("board frame: worst camera centre %.3f mm, residual mean %.3f mm\n", 1e3 * worst,
+              1e3 * a.mean_position_m);
+  EXPECT_LT(worst, 0.002);
+  EXPECT_LT(a.mean_rotation_deg, 0.2);
+  // No board in the images: an error that says how many showed it.
+  for (size_t v = 0; v < rendered.size(); ++v)
+    cv::imwrite((dir / d.frames[v].file_path).string(),
+                cv::Mat(rendered[v].image.size(), CV_8UC1, cv::Scalar(128)));
+  try {
+    robot::alignToBoard(d, dir, o.board, o.T_base_board);
+    FAIL() << "aligned without a board";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("found in 0 of 12 images"), std::string::npos);
+  }
 }

@@ -112,8 +112,14 @@ FoundWorkspace findWorkspace(const ScanDataset& dataset,
 /// The workspace of a dataset (its ngpmpc.workspace block), or nullopt.
 std::optional<Eigen::AlignedBox3d> datasetWorkspace(const ScanDataset& dataset);
 
+/// The field rendered from a camera pose at every stride-th pixel in each direction (from pixel
+/// stride / 2 on): CV_32FC3, RGB in [0, 1] (unclamped).
+cv::Mat renderView(const RadianceFieldTrainer& field, const CameraIntrinsics& camera,
+                   const Eigen::Isometry3d& T_base_camera, int stride);
+
 /// Peak signal-to-noise ratio (dB, 8-bit sRGB) of the field against views at every stride-th
-/// pixel in each direction.
+/// pixel in each direction. `reconstruct` also writes the first held-out view beside its render
+/// as OUT/held_out.png.
 double heldOutPsnr(const RadianceFieldTrainer& field, const CameraIntrinsics& camera,
                    const std::vector<TrainingView>& views, int stride);
 

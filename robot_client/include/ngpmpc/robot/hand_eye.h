@@ -10,10 +10,12 @@
 #include <Eigen/Geometry>
 #include <filesystem>
 #include <opencv2/core.hpp>
+#include <optional>
 #include <string>
 #include <vector>
 
 #include "ngpmpc/common/camera.h"
+#include "ngpmpc/common/colmap_model.h"
 
 namespace ngpmpc::robot {
 
@@ -37,6 +39,20 @@ struct HandEyeResult {
   double residual_mm = 0, residual_deg = 0;  ///< RMS spread of the implied board poses
   double max_residual_mm = 0, max_residual_deg = 0;
 };
+
+/// The board's pose in the camera (OpenCV axes) from one image (8-bit grey or BGR), or nullopt
+/// when fewer than 8 of its corners are found.
+std::optional<Eigen::Isometry3d> boardPoseInCamera(const cv::Mat& image,
+                                                   const CameraIntrinsics& intrinsics,
+                                                   const CharucoBoardSpec& board);
+
+/// Puts `dataset` (COLMAP's poses, say: no metric scale, an arbitrary frame) into the board's
+/// frame, or the robot base frame when `T_base_board` is where the board lies there: the board
+/// found in an image gives that camera's metric pose, and alignToReference maps the dataset's
+/// camera centres onto those (scale included). Images are read from dir / file_path. Throws
+/// when fewer than 3 images show the board (8 corners or more each).
+PoseAlignment alignToBoard(ScanDataset& dataset, const std::filesystem::path& dir,
+                           const CharucoBoardSpec& board, const Eigen::Isometry3d& T_base_board);
 
 /// Throws std::runtime_error when fewer than 3 views show the board (at least 8 corners each).
 HandEyeResult calibrateHandEye(const std::vector<HandEyeView>& views,
