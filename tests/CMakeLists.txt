@@ -121,7 +121,12 @@ if(NGPMPC_CLANGXX AND NGPMPC_SANITIZE)
     LIBS -lembree3 -lassimp)
   ngpmpc_add_fuzzer(transforms_fuzzer SECONDS 10 SEEDS ${fuzz_dir}/seeds/transforms
     SOURCES ${fuzz_dir}/transforms_fuzzer.cpp ${src}/common/src/transforms_json.cpp
-            ${src}/common/src/camera.cpp
+            ${src}/common/src/camera.cpp ${src}/common/src/image_header.cpp
+    INCLUDES ${src}/common/include)
+  ngpmpc_add_fuzzer(colmap_fuzzer SECONDS 10 SEEDS ${fuzz_dir}/seeds/colmap
+    SOURCES ${fuzz_dir}/colmap_fuzzer.cpp ${src}/common/src/colmap_model.cpp
+            ${src}/common/src/transforms_json.cpp ${src}/common/src/camera.cpp
+            ${src}/common/src/image_header.cpp
     INCLUDES ${src}/common/include)
   ngpmpc_add_fuzzer(can_bridge_fuzzer SECONDS 10 SEEDS ${fuzz_dir}/seeds/can_bridge
     SOURCES ${fuzz_dir}/can_bridge_fuzzer.cpp ${src}/firmware_bridge/src/bridge.cpp

@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 
 #include <Eigen/Core>
+#include <algorithm>
 #include <array>
 #include <cstdio>
 #include <fstream>
@@ -358,6 +359,14 @@ TEST(Cli, ForeignDatasetWithAutoWorkspaceAndNoSurfaceIsAnError) {
   const nlohmann::json rep = readJson(out / "report.json");
   EXPECT_EQ(std::string(rep["workspace"]["source"]).rfind("auto: ", 0), 0u) << rep["workspace"];
   EXPECT_FALSE(bool(rep["metric"]));
+  // Scaled to a tabletop's size, so that the defaults apply; the factor is reported.
+  EXPECT_NE(r.output.find("units: the data has no metric scale"), std::string::npos) << r.output;
+  const double side =
+      std::max({double(rep["workspace"]["max"][0]) - double(rep["workspace"]["min"][0]),
+                double(rep["workspace"]["max"][1]) - double(rep["workspace"]["min"][1]),
+                double(rep["workspace"]["max"][2]) - double(rep["workspace"]["min"][2])});
+  EXPECT_NEAR(side, 0.75, 1e-6);
+  EXPECT_GT(double(rep["nominal_scale"]), 0.0);
   EXPECT_EQ(rep["extraction"]["table_rules"], "if_found");
   ASSERT_EQ(rep["skipped_frames"].size(), 1u);
   EXPECT_EQ(rep["skipped_frames"][0], "images/pruned.png");

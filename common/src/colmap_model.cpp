@@ -330,8 +330,9 @@ ScanDataset colmapToDataset(const ColmapModel& m, const std::string& image_prefi
   ScanDataset d;
   d.intrinsics = colmapIntrinsics(m.cameras.at(m.images.front().camera_id));
   for (const auto& [id, c] : m.cameras) {
+    const uint32_t camera = id;  // (a structured binding is not captured before C++20's P1091)
     const bool used = std::any_of(m.images.begin(), m.images.end(),
-                                  [&](const ColmapImage& im) { return im.camera_id == id; });
+                                  [&](const ColmapImage& im) { return im.camera_id == camera; });
     if (!used) continue;
     const CameraIntrinsics k = colmapIntrinsics(c);
     const double a[] = {k.fx, k.fy, k.cx, k.cy, k.k1, k.k2, k.k3, k.p1, k.p2};

@@ -323,6 +323,26 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
                     ", so the table rules (table plane, roof fill, bottom-face specks, "
                     "workspace floor) apply only if a table plane is found");
   }
+  // Data with no metric scale (COLMAP's units, a NeRF scene's) is scaled so that its workspace
+  // has the size of a tabletop one: every length and density default (the 2 mm mesh voxel, the
+  // 50/m threshold, the 2 cm haze radius, ...) was chosen at that size, and the field's densities
+  // scale with the inverse of the box it is trained in. The outputs are in these nominal metres;
+  // report.json says the factor (data units = output / nominal_scale).
+  double nominal_scale = 1;
+  if (!metric) {
+    nominal_scale = ReconstructOptions::kNominalWorkspaceSide_m / workspace->sizes().maxCoeff();
+    for (ScanFrame& f : dataset.frames) f.T_base_camera.translation() *= nominal_scale;
+    *workspace =
+        Eigen::AlignedBox3d(workspace->min() * nominal_scale, workspace->max() * nominal_scale);
+    char line[240];
+    std::snprintf(line, sizeof line,
+                  "units: the data has no metric scale (no ngpmpc block, no --scale): scaled by "
+                  "%.6g so that its workspace's longest side is %.2f nominal metres; the outputs "
+                  "are in that frame",
+                  nominal_scale, ReconstructOptions::kNominalWorkspaceSide_m);
+    notes.push_back(line);
+  }
+  report["nominal_scale"] = metric ? nlohmann::json() : nlohmann::json(nominal_scale);
   for (const std::string& line : applyGridBudget(o, *workspace)) notes.push_back(line);
   for (const std::string& line : notes) std::fprintf(stderr, "%s\n", line.c_str());
   const CameraIntrinsics& full = dataset.intrinsics;

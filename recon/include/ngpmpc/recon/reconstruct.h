@@ -24,6 +24,10 @@ struct ReconstructOptions {
   /// before anything else, so that a workspace given by hand is in metres. Data with neither
   /// an ngpmpc block nor a scale given is taken as not metric.
   std::optional<double> scale;
+  /// Data that is not metric is scaled so that its workspace's longest side is this: the
+  /// longest side of the bundled scenes' workspaces (0.75 m), the size every length and density
+  /// default was chosen at.
+  static constexpr double kNominalWorkspaceSide_m = 0.75;
   /// The most voxels the density grid (and an --esdf-voxel grid) may have: over it, the voxel
   /// is raised until the grid fits, and stderr and report.json say so. 128 M voxels are about
   /// 1.5 GiB of density grid and work arrays (12 bytes a voxel, estimateMemory); the default
