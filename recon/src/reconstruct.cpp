@@ -312,7 +312,10 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
     throw std::runtime_error("workspace: max must exceed min on every axis");
   // The rules that assume a table need data known to stand on one: ngpmpc's own scans (metric,
   // with their workspace on the table) or a box given by hand on metric data.
-  const bool metric = datasetWorkspace(dataset).has_value() || o.scale.has_value();
+  // Metric: ngpmpc's own scans, a scale given, or poses put in metres (ngpmpc colmap
+  // --align-to or --board write units "metres").
+  const bool metric = datasetWorkspace(dataset).has_value() || o.scale.has_value() ||
+                      dataset.extra.value("units", "") == "metres";
   std::vector<std::string> notes;
   if (o.extraction.table_rules == TableRules::kOn && (o.auto_workspace || !metric)) {
     o.extraction.table_rules = TableRules::kIfFound;

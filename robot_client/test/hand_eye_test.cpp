@@ -7,10 +7,13 @@
 #include <filesystem>
 #include <fstream>
 #include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 
 #include "ngpmpc/robot/hand_eye.h"
 #include "ngpmpc/robot/scan_planner.h"
 #include "ngpmpc/sim/board_views.h"
+#include "ngpmpc/sim/renderer.h"
+#include "ngpmpc/sim/scene.h"
 
 namespace fs = std::filesystem;
 using namespace ngpmpc;
@@ -153,4 +156,49 @@ TEST(BoardFrame, PutsUnscaledPosesInTheBaseFrame) {
   } catch (const std::runtime_error& e) {
     EXPECT_NE(std::string(e.what()).find("found in 0 of 12 images"), std::string::npos);
   }
+}
+
+// The renderer's `charuco` texture prints the board where the scene says: a view of a board
+// object on the table, detected by OpenCV, gives back the board pose the texture's frame
+// defines (its corner at (-W/2, +H/2) on the top face, x along local x, z into the table).
+TEST(BoardFrame, TheRenderedCharucoTextureIsDetectedWhereItLies) {
+  const sim::Scene scene = sim::parseScene(
+      R"({"format": "ngpmpc-scene/1", "name": "board",
+      "table": {"top_z": 0.0, "center": [0.5, 0.0], "size": [1.2, 0.9], "thickness": 0.04},
+      "workspace": {"min": [0.125, -0.30, 0.0], "max": [0.875, 0.30, 0.225]},
+      "objects": [{"name": "board", "shape": {"type": "box", "size": [0.21, 0.18, 0.002]},
+        "position": [0.4, 0.05, 0.0], "rpy_deg": [0, 0, 20],
+        "material": {"texture": "charuco", "board": {"squares": [5, 4], "square": 0.03,
+                                                      "marker": 0.022}}}],
+      "environment": {"walls": false}})",
+      ".");
+  sim::RenderOptions ro;
+  ro.samples_per_pixel = 4;
+  const sim::Renderer renderer(scene, ro);
+  const CameraIntrinsics k = CameraIntrinsics::fromFov(640, 480, 60);
+  const Eigen::Isometry3d T_base_cam = lookAt({0.25, -0.15, 0.35}, {0.4, 0.05, 0.0});
+  const sim::RenderedView view = renderer.render(k, T_base_cam);
+  cv::Mat grey;
+  cv::cvtColor(view.rgb, grey, cv::COLOR_RGB2GRAY);
+  grey.convertTo(grey, CV_8U, 255.0);
+  robot::CharucoBoardSpec spec;
+  spec.squares_x = 5;
+  spec.squares_y = 4;
+  spec.square_m = 0.03;
+  spec.marker_m = 0.022;
+  const std::optional<Eigen::Isometry3d> T_cam_board = robot::boardPoseInCamera(grey, k, spec);
+  ASSERT_TRUE(T_cam_board.has_value());
+  Eigen::Isometry3d T_base_obj = Eigen::Isometry3d::Identity();
+  T_base_obj.translation() = Eigen::Vector3d(0.4, 0.05, 0.0);
+  T_base_obj.rotate(Eigen::AngleAxisd(20 * M_PI / 180, Eigen::Vector3d::UnitZ()));
+  Eigen::Isometry3d T_obj_board = Eigen::Isometry3d::Identity();
+  T_obj_board.translation() = Eigen::Vector3d(-0.075, 0.06, 0.002);
+  T_obj_board.linear() = Eigen::Vector3d(1, -1, -1).asDiagonal();
+  const Eigen::Isometry3d truth = T_base_obj * T_obj_board, found = T_base_cam * *T_cam_board;
+  const double mm = 1e3 * (found.translation() - truth.translation()).norm();
+  const double deg =
+      Eigen::AngleAxisd(found.linear().transpose() * truth.linear()).angle() * 180 / M_PI;
+  std::printf("rendered board found %.2f mm / %.3f deg from where it lies\n", mm, deg);
+  EXPECT_LT(mm, 2.0);
+  EXPECT_LT(deg, 1.0);
 }

@@ -6,6 +6,7 @@
 #include <limits>
 
 #include "ngpmpc/common/embree_device.h"
+#include "ngpmpc/robot/hand_eye.h"
 #include "ngpmpc/sim/shapes.h"
 
 namespace ngpmpc::sim {
@@ -121,7 +122,21 @@ void Renderer::addSurface(const TriangleMesh& mesh, const Eigen::Isometry3d& T_b
   const unsigned id = rtcAttachGeometry(scene_, geom);
   rtcReleaseGeometry(geom);
   if (id != surfaces_.size()) throw std::logic_error("Embree geometry ids must be dense");
-  Surface s{object, material, T_base_local.inverse(), texture_scale};
+  Surface s{object, material, T_base_local.inverse(), texture_scale, nullptr};
+  if (material.texture == TextureKind::kCharuco) {
+    robot::CharucoBoardSpec spec;
+    spec.squares_x = material.board_squares_x;
+    spec.squares_y = material.board_squares_y;
+    spec.square_m = material.board_square_m;
+    spec.marker_m = material.board_marker_m;
+    spec.dictionary = material.board_dictionary;
+    auto board = std::make_shared<BoardImage>();
+    // 64 pixels a square: finer than any camera here sees it.
+    board->grey = robot::charucoBoardImage(spec, 64, &board->pixels_from_board);
+    board->width_m = spec.squares_x * spec.square_m;
+    board->height_m = spec.squares_y * spec.square_m;
+    s.board = board;
+  }
   surfaces_.push_back(s);
   triangles_ += mesh.triangles.size();
 }
@@ -157,7 +172,20 @@ Vector3d Renderer::shade(const RayHit& hit, unsigned geom, const Vector3d& view_
                          uint32_t sample_seed) const {
   if (!hit.hit) return background_;
   const Surface& s = surfaces_[geom];
-  const Vector3d rho = albedo(s.material, s.texture_scale * (s.T_local_base * hit.point));
+  Vector3d rho;
+  if (s.board) {
+    // The board on the local +z face, centred: board x along local x, the page's down along -y.
+    const Vector3d p = s.T_local_base * hit.point;
+    const cv::Vec3d b(p.x() + 0.5 * s.board->width_m, 0.5 * s.board->height_m - p.y(), 1.0);
+    const cv::Vec3d q = s.board->pixels_from_board * b;
+    const int u = int(std::floor(q[0] / q[2])), v = int(std::floor(q[1] / q[2]));
+    const cv::Mat& g = s.board->grey;
+    const double white =
+        u >= 0 && v >= 0 && u < g.cols && v < g.rows ? g.at<uint8_t>(v, u) / 255.0 : 1.0;
+    rho = Vector3d::Constant(0.03 + 0.82 * white);
+  } else {
+    rho = albedo(s.material, s.texture_scale * (s.T_local_base * hit.point));
+  }
   double direct = std::max(0.0, hit.normal.dot(light_dir_));
   const Vector3d o = hit.point + 2e-5 * hit.normal;
   const uint32_t seed = sample_seed * 977u;

@@ -89,8 +89,9 @@ Material readMaterial(const Reader& r, const Eigen::Vector3d& default_color) {
   if (r.has("texture")) {
     const std::string name = r.string("texture");
     if (!parseTexture(name, &m.texture))
-      r.fail("texture", "unknown texture \"" + name +
-                            "\" (expected plain, checker, stripes, noise, wood, dots or labels)");
+      r.fail("texture",
+             "unknown texture \"" + name +
+                 "\" (expected plain, checker, stripes, noise, wood, dots, labels or charuco)");
   }
   auto colour = [&](const std::string& key, Eigen::Vector3d* out) {
     const Eigen::Vector3d c = r.vec(key, 3);
@@ -113,6 +114,29 @@ Material readMaterial(const Reader& r, const Eigen::Vector3d& default_color) {
     m.specular = r.number("specular");
     if (m.specular < 0 || m.specular > 1)
       r.fail("specular", "must be in [0, 1] (got " + Reader::fmt(m.specular) + ")");
+  }
+  if (r.has("board")) {
+    const Reader b = r.child("board");
+    if (b.has("squares")) {
+      const Eigen::VectorXd n = b.vec("squares", 2);
+      for (int i = 0; i < 2; ++i)
+        if (!(n[i] >= 3 && n[i] <= 30 && n[i] == std::floor(n[i])))
+          b.fail("squares[" + std::to_string(i) + "]", "must be an integer in [3, 30]");
+      m.board_squares_x = int(n[0]);
+      m.board_squares_y = int(n[1]);
+    }
+    if (b.has("square")) m.board_square_m = b.number("square");
+    if (b.has("marker")) m.board_marker_m = b.number("marker");
+    if (!(m.board_square_m > 0.002 && m.board_square_m <= 0.5))
+      b.fail("square", "must be in (0.002, 0.5] m");
+    if (!(m.board_marker_m > 0 && m.board_marker_m < m.board_square_m))
+      b.fail("marker", "must be in (0, square) m");
+    if (b.has("dictionary")) {
+      const double d = b.number("dictionary");
+      if (!(d >= 0 && d <= 20 && d == std::floor(d)))
+        b.fail("dictionary", "must be an integer in [0, 20] (OpenCV's predefined dictionaries)");
+      m.board_dictionary = int(d);
+    }
   }
   return m;
 }

@@ -36,7 +36,7 @@ const struct {
 } kNames[] = {{TextureKind::kPlain, "plain"},     {TextureKind::kChecker, "checker"},
               {TextureKind::kStripes, "stripes"}, {TextureKind::kNoise, "noise"},
               {TextureKind::kWood, "wood"},       {TextureKind::kDots, "dots"},
-              {TextureKind::kLabels, "labels"}};
+              {TextureKind::kLabels, "labels"},   {TextureKind::kCharuco, "charuco"}};
 
 }  // namespace
 
@@ -79,6 +79,7 @@ Eigen::Vector3d albedo(const Material& m, const Eigen::Vector3d& p) {
   double mix = 0.0;  // 0 -> color, 1 -> color2
   switch (m.texture) {
     case TextureKind::kPlain:
+    case TextureKind::kCharuco:  // drawn by the renderer
       break;
     case TextureKind::kChecker: {
       const double cell = 0.02;

@@ -8,6 +8,7 @@
 #include <embree3/rtcore.h>
 
 #include <Eigen/Geometry>
+#include <memory>
 #include <opencv2/core.hpp>
 #include <vector>
 
@@ -64,11 +65,18 @@ class Renderer {
   size_t triangleCount() const { return triangles_; }
 
  private:
+  /// A ChArUco board's image and the homography from board metres to its pixels.
+  struct BoardImage {
+    cv::Mat grey;
+    cv::Matx33d pixels_from_board;
+    double width_m, height_m;  // the board's squares (without the white around them)
+  };
   struct Surface {
     int object;
     Material material;
-    Eigen::Isometry3d T_local_base;  // texture frame
-    double texture_scale;            // texture coordinates = scale * local point
+    Eigen::Isometry3d T_local_base;           // texture frame
+    double texture_scale;                     // texture coordinates = scale * local point
+    std::shared_ptr<const BoardImage> board;  // TextureKind::kCharuco
   };
   void addSurface(const TriangleMesh& mesh_local, const Eigen::Isometry3d& T_base_local, int object,
                   const Material& material, double texture_scale = 1.0);
