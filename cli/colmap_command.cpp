@@ -217,23 +217,25 @@ Runner addColmapCommand(CLI::App& app) {
     ScanDataset d = colmapToDataset(model, prefix);
     std::vector<ColmapPoint> points = model.points;
     // A metric frame, from the arm's poses or a board: the poses are aligned, the points follow.
-    const auto record = [&](const PoseAlignment& al, const std::string& reference) {
+    const auto record = [&](const PoseAlignment& al, const std::string& reference,
+                            const char* residual) {
       for (ColmapPoint& p : points) p.xyz = al.apply(p.xyz);
       d.extra["alignment"] = {{"reference", reference},
+                              {"residual_of", residual},
                               {"matched", al.matched},
                               {"scale", al.scale},
                               {"mean_position_residual_m", al.mean_position_m},
                               {"max_position_residual_m", al.max_position_m},
                               {"mean_rotation_residual_deg", al.mean_rotation_deg}};
       std::printf(
-          "aligned to %s: %d of %zu cameras matched, scale %.5f, camera centres within %.2f mm "
-          "mean (%.2f mm max) and %.3f deg of the reference\n",
-          reference.c_str(), al.matched, d.frames.size(), al.scale, 1e3 * al.mean_position_m,
-          1e3 * al.max_position_m, al.mean_rotation_deg);
+          "aligned to %s: %d of %zu cameras matched, scale %.5f, %s within %.2f mm mean (%.2f mm "
+          "max)\n",
+          reference.c_str(), al.matched, d.frames.size(), al.scale, residual,
+          1e3 * al.mean_position_m, 1e3 * al.max_position_m);
     };
     if (!a->align_to.empty()) {
       const ScanDataset reference = readTransformsJson(a->align_to);
-      record(alignToReference(d, reference), a->align_to);
+      record(alignToReference(d, reference), a->align_to, "camera centres");
       for (const char* key : {"workspace", "frame", "units", "scene"})
         if (reference.extra.contains(key)) d.extra[key] = reference.extra[key];
     }
@@ -258,7 +260,8 @@ Runner addColmapCommand(CLI::App& app) {
         T_base_board.linear() = q.toRotationMatrix();
         T_base_board.translation() = Eigen::Vector3d(p[0], p[1], p[2]);
       }
-      record(robot::alignToBoard(d, out, spec, T_base_board), "the ChArUco board " + a->board);
+      record(robot::alignToBoard(d, out, spec, T_base_board), "the ChArUco board " + a->board,
+             "its triangulated corners");
       d.extra["frame"] = a->board_pose.empty() ? "ChArUco board" : "robot base";
       d.extra["units"] = "metres";
     }

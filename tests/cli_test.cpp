@@ -408,6 +408,7 @@ TEST(Cli, ColmapPosesAScanAndAlignsItToTheArm) {
   ASSERT_EQ(r.status, 0) << r.output;
   EXPECT_NE(r.output.find("colmap: 24 of 24 images registered"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("24 of 24 cameras matched"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("camera centres within"), std::string::npos) << r.output;
   const nlohmann::json posed = readJson(dir / "posed" / "transforms.json");
   EXPECT_EQ(posed["camera_model"], "OPENCV");
   EXPECT_EQ(posed["ply_file_path"], "sparse_pc.ply");

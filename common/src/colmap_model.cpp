@@ -367,6 +367,41 @@ Eigen::Isometry3d PoseAlignment::apply(const Eigen::Isometry3d& T) const {
   return out;
 }
 
+PoseAlignment fitSimilarity(const std::vector<Eigen::Vector3d>& src,
+                            const std::vector<Eigen::Vector3d>& dst) {
+  if (src.size() != dst.size() || src.size() < 3)
+    throw std::runtime_error("alignment: " + std::to_string(std::min(src.size(), dst.size())) +
+                             " point pairs; at least 3 are needed");
+  // Umeyama (1991): the similarity that best maps `src` onto `dst` in least squares.
+  const double n = double(src.size());
+  Eigen::Vector3d mu_s = Eigen::Vector3d::Zero(), mu_d = Eigen::Vector3d::Zero();
+  for (size_t i = 0; i < src.size(); ++i) {
+    mu_s += src[i] / n;
+    mu_d += dst[i] / n;
+  }
+  Eigen::Matrix3d cov = Eigen::Matrix3d::Zero(), spread = Eigen::Matrix3d::Zero();
+  double var_s = 0;
+  for (size_t i = 0; i < src.size(); ++i) {
+    const Eigen::Vector3d s = src[i] - mu_s, d = dst[i] - mu_d;
+    cov += d * s.transpose() / n;
+    spread += s * s.transpose() / n;
+    var_s += s.squaredNorm() / n;
+  }
+  // The points must span a plane at least.
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(spread);
+  if (!(eig.eigenvalues()[1] > 1e-12 * std::max(eig.eigenvalues()[2], 1e-300)))
+    throw std::runtime_error("alignment: the matched points are collinear");
+  const Eigen::JacobiSVD<Eigen::Matrix3d> svd(cov, Eigen::ComputeFullU | Eigen::ComputeFullV);
+  Eigen::Matrix3d S = Eigen::Matrix3d::Identity();
+  if (svd.matrixU().determinant() * svd.matrixV().determinant() < 0) S(2, 2) = -1;
+  PoseAlignment a;
+  a.R = svd.matrixU() * S * svd.matrixV().transpose();
+  a.scale = (svd.singularValues().asDiagonal() * S).trace() / var_s;
+  a.t = mu_d - a.scale * a.R * mu_s;
+  a.matched = int(src.size());
+  return a;
+}
+
 PoseAlignment alignToReference(ScanDataset& d, const ScanDataset& reference) {
   std::map<std::string, const ScanFrame*> by_name;
   for (const ScanFrame& f : reference.frames)
@@ -380,33 +415,12 @@ PoseAlignment alignToReference(ScanDataset& d, const ScanDataset& reference) {
     throw std::runtime_error("alignment: " + std::to_string(pairs.size()) +
                              " frames match the reference by image file name; at least 3 are "
                              "needed");
-  // Umeyama (1991): the similarity that best maps the centres `src` onto `dst` in least squares.
-  const double n = double(pairs.size());
-  Eigen::Vector3d mu_s = Eigen::Vector3d::Zero(), mu_d = Eigen::Vector3d::Zero();
+  std::vector<Eigen::Vector3d> src, dst;
   for (const auto& [ref, f] : pairs) {
-    mu_s += f->T_base_camera.translation() / n;
-    mu_d += ref->T_base_camera.translation() / n;
+    src.push_back(f->T_base_camera.translation());
+    dst.push_back(ref->T_base_camera.translation());
   }
-  Eigen::Matrix3d cov = Eigen::Matrix3d::Zero(), spread = Eigen::Matrix3d::Zero();
-  double var_s = 0;
-  for (const auto& [ref, f] : pairs) {
-    const Eigen::Vector3d s = f->T_base_camera.translation() - mu_s;
-    const Eigen::Vector3d d = ref->T_base_camera.translation() - mu_d;
-    cov += d * s.transpose() / n;
-    spread += s * s.transpose() / n;
-    var_s += s.squaredNorm() / n;
-  }
-  // The centres must span a plane at least.
-  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(spread);
-  if (!(eig.eigenvalues()[1] > 1e-12 * std::max(eig.eigenvalues()[2], 1e-300)))
-    throw std::runtime_error("alignment: the matched camera centres are collinear");
-  const Eigen::JacobiSVD<Eigen::Matrix3d> svd(cov, Eigen::ComputeFullU | Eigen::ComputeFullV);
-  Eigen::Matrix3d S = Eigen::Matrix3d::Identity();
-  if (svd.matrixU().determinant() * svd.matrixV().determinant() < 0) S(2, 2) = -1;
-  PoseAlignment a;
-  a.R = svd.matrixU() * S * svd.matrixV().transpose();
-  a.scale = (svd.singularValues().asDiagonal() * S).trace() / var_s;
-  a.t = mu_d - a.scale * a.R * mu_s;
+  PoseAlignment a = fitSimilarity(src, dst);
   a.matched = int(pairs.size());
   for (ScanFrame& f : d.frames) f.T_base_camera = a.apply(f.T_base_camera);
   for (const auto& [ref, f] : pairs) {

@@ -2,8 +2,10 @@
 
 #include <yaml-cpp/yaml.h>
 
+#include <Eigen/Eigenvalues>
 #include <cmath>
 #include <fstream>
+#include <map>
 #include <opencv2/aruco/charuco.hpp>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/core/eigen.hpp>
@@ -57,24 +59,44 @@ cv::Mat charucoBoardImage(const CharucoBoardSpec& spec, int px, cv::Matx33d* pix
   return img;
 }
 
-std::optional<Eigen::Isometry3d> boardPoseInCamera(const cv::Mat& image, const CameraIntrinsics& k,
-                                                   const CharucoBoardSpec& spec) {
-  const auto board = makeBoard(spec);
-  const cv::Matx33d K(k.fx, 0, k.cx - 0.5, 0, k.fy, k.cy - 0.5, 0, 0, 1);  // OpenCV: centre at 0
-  const cv::Mat dist = (cv::Mat_<double>(1, 5) << k.k1, k.k2, k.p1, k.p2, k.k3);
+namespace {
+
+cv::Matx33d cameraMatrix(const CameraIntrinsics& k) {
+  return cv::Matx33d(k.fx, 0, k.cx - 0.5, 0, k.fy, k.cy - 0.5, 0, 0, 1);  // OpenCV: centre at 0
+}
+cv::Mat distortion(const CameraIntrinsics& k) {
+  return (cv::Mat_<double>(1, 5) << k.k1, k.k2, k.p1, k.p2, k.k3);
+}
+
+// The ChArUco corners in an image: their ids and pixels (OpenCV's convention, the first pixel's
+// centre at 0).
+void charucoCorners(const cv::Mat& image, const CameraIntrinsics& k,
+                    const cv::Ptr<cv::aruco::CharucoBoard>& board, std::vector<int>* charuco_ids,
+                    std::vector<cv::Point2f>* charuco_corners) {
   cv::Mat grey = image;
   if (grey.channels() == 3) cv::cvtColor(image, grey, cv::COLOR_BGR2GRAY);
   std::vector<int> ids;
   std::vector<std::vector<cv::Point2f>> corners;
   cv::aruco::detectMarkers(grey, board->dictionary, corners, ids);
+  charuco_ids->clear();
+  charuco_corners->clear();
+  if (!ids.empty())
+    cv::aruco::interpolateCornersCharuco(corners, ids, grey, board, *charuco_corners, *charuco_ids,
+                                         cameraMatrix(k), distortion(k));
+}
+
+}  // namespace
+
+std::optional<Eigen::Isometry3d> boardPoseInCamera(const cv::Mat& image, const CameraIntrinsics& k,
+                                                   const CharucoBoardSpec& spec) {
+  const auto board = makeBoard(spec);
   std::vector<cv::Point2f> charuco_corners;
   std::vector<int> charuco_ids;
-  if (!ids.empty())
-    cv::aruco::interpolateCornersCharuco(corners, ids, grey, board, charuco_corners, charuco_ids, K,
-                                         dist);
+  charucoCorners(image, k, board, &charuco_ids, &charuco_corners);
   cv::Vec3d rvec, tvec;
-  if (charuco_ids.size() < 8 || !cv::aruco::estimatePoseCharucoBoard(charuco_corners, charuco_ids,
-                                                                     board, K, dist, rvec, tvec))
+  if (charuco_ids.size() < 8 ||
+      !cv::aruco::estimatePoseCharucoBoard(charuco_corners, charuco_ids, board, cameraMatrix(k),
+                                           distortion(k), rvec, tvec))
     return std::nullopt;
   cv::Mat R;
   cv::Rodrigues(rvec, R);
@@ -87,27 +109,61 @@ std::optional<Eigen::Isometry3d> boardPoseInCamera(const cv::Mat& image, const C
 }
 
 PoseAlignment alignToBoard(ScanDataset& dataset, const std::filesystem::path& dir,
-                           const CharucoBoardSpec& board, const Eigen::Isometry3d& T_base_board) {
-  if (const std::string e = board.validate(); !e.empty()) throw std::invalid_argument(e);
-  ScanDataset reference;
-  reference.intrinsics = dataset.intrinsics;
+                           const CharucoBoardSpec& spec, const Eigen::Isometry3d& T_base_board) {
+  if (const std::string e = spec.validate(); !e.empty()) throw std::invalid_argument(e);
+  const auto board = makeBoard(spec);
+  const CameraIntrinsics& k = dataset.intrinsics;
+  // Each corner's rays from every image that sees it, in the dataset's frame.
+  std::map<int, std::vector<std::pair<Eigen::Vector3d, Eigen::Vector3d>>> rays;
+  int images = 0;
   for (const ScanFrame& f : dataset.frames) {
     const std::optional<std::filesystem::path> path = frameImagePath(dir, f.file_path);
     if (!path) continue;
     const cv::Mat grey = cv::imread(path->string(), cv::IMREAD_GRAYSCALE);
     if (grey.empty()) continue;
-    const std::optional<Eigen::Isometry3d> T_cam_board =
-        boardPoseInCamera(grey, dataset.intrinsics, board);
-    if (!T_cam_board) continue;
-    ScanFrame ref = f;
-    ref.T_base_camera = T_base_board * T_cam_board->inverse();
-    reference.frames.push_back(ref);
+    std::vector<int> ids;
+    std::vector<cv::Point2f> px;
+    charucoCorners(grey, k, board, &ids, &px);
+    if (ids.empty()) continue;
+    ++images;
+    for (size_t c = 0; c < ids.size(); ++c) {
+      const Eigen::Vector3d d = k.ray(Eigen::Vector2d(px[c].x + 0.5, px[c].y + 0.5)).normalized();
+      rays[ids[c]].emplace_back(f.T_base_camera.translation(), f.T_base_camera.linear() * d);
+    }
   }
-  if (reference.frames.size() < 3)
-    throw std::runtime_error("board: found in " + std::to_string(reference.frames.size()) + " of " +
-                             std::to_string(dataset.frames.size()) +
-                             " images; at least 3 are needed (8 corners or more each)");
-  return alignToReference(dataset, reference);
+  // Triangulated corners (the point nearest a corner's rays, from 2 or more images whose rays
+  // are not parallel) against where the board has them.
+  std::vector<Eigen::Vector3d> src, dst;
+  for (const auto& [id, r] : rays) {
+    if (r.size() < 2) continue;
+    Eigen::Matrix3d A = Eigen::Matrix3d::Zero();
+    Eigen::Vector3d b = Eigen::Vector3d::Zero();
+    for (const auto& [o, d] : r) {
+      const Eigen::Matrix3d P = Eigen::Matrix3d::Identity() - d * d.transpose();
+      A += P;
+      b += P * o;
+    }
+    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(A);
+    if (!(eig.eigenvalues()[0] > 1e-4 * double(r.size()))) continue;  // under 1 deg apart
+    src.push_back(A.ldlt().solve(b));
+    const cv::Point3f& c = board->chessboardCorners[size_t(id)];
+    dst.push_back(T_base_board * Eigen::Vector3d(c.x, c.y, c.z));
+  }
+  if (src.size() < 4)
+    throw std::runtime_error("board: found in " + std::to_string(images) + " of " +
+                             std::to_string(dataset.frames.size()) + " images, " +
+                             std::to_string(src.size()) +
+                             " of its corners seen from 2 or more; at least 4 corners are needed");
+  PoseAlignment a = fitSimilarity(src, dst);
+  for (ScanFrame& f : dataset.frames) f.T_base_camera = a.apply(f.T_base_camera);
+  // Residuals: the triangulated corners against the board, after the alignment.
+  for (size_t i = 0; i < src.size(); ++i) {
+    const double e = (a.apply(src[i]) - dst[i]).norm();
+    a.mean_position_m += e / double(src.size());
+    a.max_position_m = std::max(a.max_position_m, e);
+  }
+  a.matched = images;
+  return a;
 }
 
 HandEyeResult calibrateHandEye(const std::vector<HandEyeView>& views, const CameraIntrinsics& k,

@@ -78,6 +78,11 @@ struct PoseAlignment {
   Eigen::Vector3d apply(const Eigen::Vector3d& p) const { return scale * (R * p) + t; }
 };
 
+/// The similarity that best maps `src` onto `dst` in least squares (Umeyama 1991); residuals
+/// left at 0. Throws for fewer than 3 pairs or collinear points.
+PoseAlignment fitSimilarity(const std::vector<Eigen::Vector3d>& src,
+                            const std::vector<Eigen::Vector3d>& dst);
+
 /// Aligns `dataset`'s poses to `reference`'s (e.g. COLMAP's to the arm's forward kinematics),
 /// matching frames by the file name of their image (the folders may differ), and applies it to
 /// `dataset`. Throws when fewer than 3 frames match or their centres are (nearly) collinear.

@@ -47,10 +47,12 @@ std::optional<Eigen::Isometry3d> boardPoseInCamera(const cv::Mat& image,
                                                    const CharucoBoardSpec& board);
 
 /// Puts `dataset` (COLMAP's poses, say: no metric scale, an arbitrary frame) into the board's
-/// frame, or the robot base frame when `T_base_board` is where the board lies there: the board
-/// found in an image gives that camera's metric pose, and alignToReference maps the dataset's
-/// camera centres onto those (scale included). Images are read from dir / file_path. Throws
-/// when fewer than 3 images show the board (8 corners or more each).
+/// frame, or the robot base frame when `T_base_board` is where the board lies there. Each
+/// ChArUco corner seen in 2 or more images is triangulated with the dataset's poses (the point
+/// nearest its rays, through the camera's distortion), and the similarity that maps those onto
+/// the board's own corners is applied to every pose. Residuals: the corners after it (mean,
+/// max); `matched`: the images that show the board. Images are read from dir / file_path.
+/// Throws when fewer than 4 corners are triangulated, saying in how many images it was found.
 PoseAlignment alignToBoard(ScanDataset& dataset, const std::filesystem::path& dir,
                            const CharucoBoardSpec& board, const Eigen::Isometry3d& T_base_board);
 
