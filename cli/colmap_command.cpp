@@ -14,6 +14,7 @@
 #include "commands.h"
 #include "ngpmpc/common/child_process.h"
 #include "ngpmpc/common/colmap_model.h"
+#include "ngpmpc/common/number_list.h"
 #include "ngpmpc/robot/hand_eye.h"
 
 namespace ngpmpc::cli {
@@ -60,19 +61,6 @@ int runStep(const std::string& title, const std::vector<std::string>& argv,
   }
   std::printf("colmap %s: %s in %.0f s\n", title.c_str(), status == 0 ? "done" : "failed", s);
   return status;
-}
-
-std::vector<double> numbers(const std::string& text, const std::string& flag) {
-  std::vector<double> v;
-  std::stringstream ss(text);
-  for (std::string item; std::getline(ss, item, ',');) {
-    char* end = nullptr;
-    const double x = std::strtod(item.c_str(), &end);
-    if (item.empty() || *end != '\0' || !std::isfinite(x))
-      throw std::runtime_error(flag + ": '" + item + "' is not a number");
-    v.push_back(x);
-  }
-  return v;
 }
 
 size_t countImages(const std::filesystem::path& dir) {
@@ -241,7 +229,7 @@ Runner addColmapCommand(CLI::App& app) {
     }
     if (!a->board.empty()) {
       robot::CharucoBoardSpec spec;
-      const std::vector<double> v = numbers(a->board, "--board");
+      const std::vector<double> v = parseNumberList(a->board, "--board");
       if (v.size() != 4 && v.size() != 5)
         throw std::runtime_error("--board: expected SQUARES_X,SQUARES_Y,SQUARE_M,MARKER_M[,DICT]");
       spec.squares_x = int(v[0]);
@@ -252,7 +240,7 @@ Runner addColmapCommand(CLI::App& app) {
       if (const std::string e = spec.validate(); !e.empty()) throw std::runtime_error("--" + e);
       Eigen::Isometry3d T_base_board = Eigen::Isometry3d::Identity();
       if (!a->board_pose.empty()) {
-        const std::vector<double> p = numbers(a->board_pose, "--board-pose");
+        const std::vector<double> p = parseNumberList(a->board_pose, "--board-pose");
         if (p.size() != 7) throw std::runtime_error("--board-pose: expected x,y,z,qx,qy,qz,qw");
         const Eigen::Quaterniond q(p[6], p[3], p[4], p[5]);
         if (!(std::abs(q.norm() - 1) < 1e-3))

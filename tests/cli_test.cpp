@@ -274,11 +274,16 @@ TEST(Cli, FitSpheresCoversTheBundledCapsules) {
   EXPECT_NE(r.output.find("panda_hand:"), std::string::npos);
 }
 
+// Six 64 x 48 views of tabletop-2 in a fresh folder: enough for the reconstruct plumbing.
+Result renderTinyScan(const std::filesystem::path& scan) {
+  std::filesystem::remove_all(scan);
+  return run("render " + kScenes + "tabletop-2.json --out " + scan.string() +
+             " --views 6 --width 64 --height 48 --spp 1");
+}
+
 TEST(Cli, ReconstructWritesMeshEsdfAndReport) {
   const auto scan = kOut / "recon_scan";
-  std::filesystem::remove_all(scan);
-  Result r = run("render " + kScenes + "tabletop-2.json --out " + scan.string() +
-                 " --views 6 --width 64 --height 48 --spp 1");
+  Result r = renderTinyScan(scan);
   ASSERT_EQ(r.status, 0) << r.output;
   const auto out = kOut / "recon";
   r = run("reconstruct " + (scan / "transforms.json").string() + " --out " + out.string() +
@@ -332,9 +337,7 @@ TEST(Cli, ReconstructWritesMeshEsdfAndReport) {
 // missing frame is skipped; a run that finds no surface fails instead of writing an empty map.
 TEST(Cli, ForeignDatasetWithAutoWorkspaceAndNoSurfaceIsAnError) {
   const auto scan = kOut / "foreign_scan";
-  std::filesystem::remove_all(scan);
-  Result r = run("render " + kScenes + "tabletop-2.json --out " + scan.string() +
-                 " --views 6 --width 64 --height 48 --spp 1");
+  Result r = renderTinyScan(scan);
   ASSERT_EQ(r.status, 0) << r.output;
   nlohmann::json j = readJson(scan / "transforms.json");
   j.erase("ngpmpc");

@@ -31,7 +31,7 @@ struct ReconstructOptions {
   /// The most voxels the density grid (and an --esdf-voxel grid) may have: over it, the voxel
   /// is raised until the grid fits, and stderr and report.json say so. 128 M voxels are about
   /// 1.5 GiB of density grid and work arrays (12 bytes a voxel, estimateMemory); the default
-  /// tabletop grid is 9.5 M.
+  /// tabletop grid is about 17 M (395 x 320 x 133 at 2 mm with its 2 cm margin).
   uint64_t max_grid_voxels = 128ull << 20;
   double esdf_voxel_m = 0;    ///< 0: the 300 x 250 x 90 metric grid of the workspace itself
   double esdf_padding_m = 0;  ///< with esdf_voxel_m: grid beyond the workspace
