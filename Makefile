@@ -5,7 +5,7 @@ BUILD ?= build
 ASAN_BUILD ?= build-asan
 JOBS ?= $(shell nproc)
 
-.PHONY: deps build demo test test-sanitize power-cut bench format clean
+.PHONY: deps build demo test test-sanitize power-cut real-scan-check bench format clean
 
 deps:
 	bash deploy/install-deps.sh
@@ -36,6 +36,12 @@ power-cut: build
 	tests/kernel/run_power_cut.sh $(BUILD)/power-cut $(CURDIR) $(BUILD)/tests/power_cut_client $(CUTS)
 	! tests/kernel/run_power_cut.sh $(BUILD)/power-cut $(CURDIR) $(BUILD)/tests/power_cut_client \
 	  $(CUTS) --skip-file-fsync
+
+# The real-scan path with nothing from the arm: a board scene rendered, posed by COLMAP in the
+# board's frame, reconstructed, scored against the paper's row (about 15 minutes;
+# tests/real_scan_test.cpp; NGPMPC_REAL_SCAN_SCENE=scene.json for another scene with a board).
+real-scan-check: build
+	$(BUILD)/tests/real_scan_test
 
 bench: build
 	$(BUILD)/bench/gt_esdf_bench

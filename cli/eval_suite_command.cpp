@@ -17,6 +17,7 @@
 
 #include "commands.h"
 #include "ngpmpc/common/child_process.h"
+#include "ngpmpc/sim/metrics.h"
 #include "ngpmpc/sim/scene_generator.h"
 
 namespace ngpmpc::cli {
@@ -25,15 +26,8 @@ namespace {
 namespace fs = std::filesystem;
 using nlohmann::json;
 
-// The seed paper's Table I row (8k steps) that each scene is held against.
-struct PaperRow {
-  const char* metric;
-  double value;
-};
-constexpr PaperRow kPaperRow[] = {{"collision_pct", 6.5},
-                                  {"misclassification_pct", 0.9},
-                                  {"mean_l1_cm", 0.4},
-                                  {"max_l1_cm", 2.8}};
+using sim::kPaperRow;
+using PaperRow = sim::PaperRowEntry;
 // Table II figures; for the first two, larger is better.
 const char* const kControlMetrics[] = {"success_rate_pct", "paper_success_rate_pct",
                                        "max_penetration_cm", "goal_error_cm"};

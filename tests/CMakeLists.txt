@@ -55,6 +55,24 @@ if(NGPMPC_POWER_CUT_TEST)
     LABELS powercut TIMEOUT 3600 RUN_SERIAL TRUE SKIP_RETURN_CODE 77)
 endif()
 
+# The real-scan path with nothing from the arm (tests/real_scan_test.cpp): a board scene
+# rendered, posed by COLMAP in the board's frame, reconstructed and scored against the paper's
+# row. About 15 minutes on 2 cores, so not part of the default suite: `make real-scan-check` runs
+# it, and -DNGPMPC_REAL_SCAN_TEST=ON registers it with ctest (label realscan).
+add_executable(real_scan_test real_scan_test.cpp)
+target_link_libraries(real_scan_test PRIVATE ngpmpc_sim nlohmann_json::nlohmann_json GTest::gtest
+                                             GTest::gtest_main)
+ngpmpc_target_defaults(real_scan_test)
+target_compile_definitions(real_scan_test PRIVATE NGPMPC_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+                                                  NGPMPC_CLI="$<TARGET_FILE:ngpmpc>")
+add_dependencies(real_scan_test ngpmpc)
+option(NGPMPC_REAL_SCAN_TEST "Register the 15-minute real-scan test with ctest" OFF)
+if(NGPMPC_REAL_SCAN_TEST)
+  add_test(NAME RealScan.BoardScenePosedByColmapIsWithinThePapersRow COMMAND real_scan_test)
+  set_tests_properties(RealScan.BoardScenePosedByColmapIsWithinThePapersRow PROPERTIES
+    LABELS realscan TIMEOUT 5400 RUN_SERIAL TRUE)
+endif()
+
 # The reconstruction server over gRPC on loopback, ngpmpc-server as a separate process.
 ngpmpc_add_test(NAME service_test LABELS service SERIAL
   SOURCES service_test.cpp

@@ -12,34 +12,18 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
+#include "cli_run.h"
 #include "ngpmpc/common/esdf_vdb.h"
 
 namespace {
 
-struct Result {
-  int status;
-  std::string output;
-};
+using Result = ngpmpc::test::CliResult;
+using ngpmpc::test::readJson;
 
-Result run(const std::string& args) {
-  const std::string cmd = std::string(NGPMPC_CLI) + " --quiet " + args + " 2>&1";
-  FILE* pipe = popen(cmd.c_str(), "r");
-  Result r{-1, ""};
-  if (!pipe) return r;
-  std::array<char, 4096> buf;
-  while (size_t n = fread(buf.data(), 1, buf.size(), pipe)) r.output.append(buf.data(), n);
-  const int status = pclose(pipe);
-  r.status = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-  return r;
-}
+Result run(const std::string& args) { return ngpmpc::test::runCli(NGPMPC_CLI, args); }
 
 const std::string kScenes = std::string(NGPMPC_SOURCE_DIR) + "/sim/scenes/";
 const std::filesystem::path kOut = std::filesystem::temp_directory_path() / "ngpmpc_cli_test";
-
-nlohmann::json readJson(const std::filesystem::path& p) {
-  std::ifstream in(p);
-  return nlohmann::json::parse(in);
-}
 
 TEST(Cli, RenderWritesAnInstantNgpDataset) {
   std::filesystem::remove_all(kOut / "render");
@@ -384,16 +368,7 @@ TEST(Cli, ForeignDatasetWithAutoWorkspaceAndNoSurfaceIsAnError) {
   EXPECT_FALSE(std::filesystem::exists(out / "esdf.vdb"));
 }
 
-// Camera centres by image file name.
-std::map<std::string, Eigen::Vector3d> centres(const nlohmann::json& transforms) {
-  std::map<std::string, Eigen::Vector3d> c;
-  for (const auto& f : transforms["frames"]) {
-    const auto& m = f["transform_matrix"];
-    c[std::filesystem::path(std::string(f["file_path"])).filename().string()] =
-        Eigen::Vector3d(double(m[0][3]), double(m[1][3]), double(m[2][3]));
-  }
-  return c;
-}
+const auto centres = ngpmpc::test::cameraCentres;
 
 // COLMAP poses a rendered scan that has no poses of its own; aligned to the arm's (noisy) poses
 // the camera centres land within 5 mm of the truth on average. Both of COLMAP's own model

@@ -10,6 +10,17 @@
 
 namespace ngpmpc::sim {
 
+/// One figure of the seed paper's Table I row at 8k steps (its best), by the spec's metric name.
+/// A reconstruction is within the paper's row when each of its four figures is at or below.
+struct PaperRowEntry {
+  const char* metric;
+  double value;
+};
+inline constexpr PaperRowEntry kPaperRow[] = {{"collision_pct", 6.5},
+                                              {"misclassification_pct", 0.9},
+                                              {"mean_l1_cm", 0.4},
+                                              {"max_l1_cm", 2.8}};
+
 /// The 300 x 250 x 90 cell-centre grid over the scene's workspace box.
 GridSpec metricGrid(const Scene& scene);
 
