@@ -3,6 +3,7 @@
 // dense GEMM rate measured in the same run, on a rendered bundled scene.
 //
 //   ngp_trainer_bench [--scan DIR/transforms.json] [--warmup N] [--steps N] [--threads N]
+//                     [--mlp-bf16 on|off]
 
 #include <tbb/global_control.h>
 #include <tbb/parallel_for.h>
@@ -46,6 +47,7 @@ double gemmGflops() {
 int main(int argc, char** argv) {
   std::string scan;
   int warmup = 300, steps = 100, threads = 0;
+  recon::TrainerConfig config;
   for (int i = 1; i + 1 < argc; i += 2) {
     if (!std::strcmp(argv[i], "--scan"))
       scan = argv[i + 1];
@@ -55,6 +57,8 @@ int main(int argc, char** argv) {
       steps = std::atoi(argv[i + 1]);
     else if (!std::strcmp(argv[i], "--threads"))
       threads = std::atoi(argv[i + 1]);
+    else if (!std::strcmp(argv[i], "--mlp-bf16"))
+      config.mlp_bf16 = !std::strcmp(argv[i + 1], "on");
   }
   std::unique_ptr<tbb::global_control> limit;
   if (threads > 0)
@@ -78,7 +82,6 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "%s: no ngpmpc.workspace\n", scan.c_str());
     return 1;
   }
-  recon::TrainerConfig config;
   config.iterations = warmup + steps;
   auto trainer =
       recon::makeCpuTrainer(config, std::move(data), recon::SceneBox::aroundWorkspace(*ws));
@@ -94,8 +97,9 @@ int main(int argc, char** argv) {
     }
   });
   const double gflops = gemmGflops();
-  std::printf("scan: %s, %d warm-up steps, %d timed steps, %d samples per batch\n", scan.c_str(),
-              warmup, steps, config.samples_per_batch);
+  std::printf("scan: %s, %d warm-up steps, %d timed steps, %d samples per batch, MLPs %s\n",
+              scan.c_str(), warmup, steps, config.samples_per_batch,
+              config.mlp_bf16 ? "bfloat16" : "float32");
   std::printf(
       "training step: %.1f ms, %.0f k samples/s marched, %.0f k samples/s kept after "
       "compaction (forward + backward)\n",

@@ -8,6 +8,10 @@
 
 #include "mlp_gemm.h"
 
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
+
 namespace ngpmpc::recon {
 
 std::string HashEncodingConfig::validate() const {
@@ -83,14 +87,31 @@ inline void storeLanes(T* out, const V& v) {
 template <bool kGrad>
 inline void corners(const LevelGrid& lv, const float* xyz, int m, CornerGroup& g) {
   const float res = lv.res;
-  float lanes[3][kGroup];
-  for (int q = 0; q < kGroup; ++q)
-    for (int a = 0; a < 3; ++a) lanes[a][q] = q < m ? xyz[3 * q + a] : 0.f;
+  GroupF points[3];
+  if (m == kGroup) {
+    // x, y and z of the 16 points from three vector loads of their 48 floats. Filling the lanes
+    // one float at a time and reading them back as a vector stalls every group (the loads
+    // cannot take their data from the pending scalar stores).
+    GroupF v[3];
+    std::memcpy(v, xyz, sizeof v);
+    const GroupI first[3] = {{0, 3, 6, 9, 12, 15, 18, 21, 24, 27, 30, 0, 0, 0, 0, 0},
+                             {1, 4, 7, 10, 13, 16, 19, 22, 25, 28, 31, 0, 0, 0, 0, 0},
+                             {2, 5, 8, 11, 14, 17, 20, 23, 26, 29, 0, 0, 0, 0, 0, 0}};
+    const GroupI second[3] = {{0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 17, 20, 23, 26, 29},
+                              {0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 18, 21, 24, 27, 30},
+                              {0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 16, 19, 22, 25, 28, 31}};
+    for (int a = 0; a < 3; ++a)
+      points[a] = __builtin_shuffle(__builtin_shuffle(v[0], v[1], first[a]), v[2], second[a]);
+  } else {
+    float lanes[3][kGroup];
+    for (int q = 0; q < kGroup; ++q)
+      for (int a = 0; a < 3; ++a) lanes[a][q] = q < m ? xyz[3 * q + a] : 0.f;
+    std::memcpy(points, lanes, sizeof points);
+  }
   GroupF f[3];
   GroupI base[3];
   for (int a = 0; a < 3; ++a) {
-    GroupF p;
-    std::memcpy(&p, lanes[a], sizeof p);
+    const GroupF p = points[a];
     // Clamped so that the conversion to int32 is defined; floor is the truncation, less one
     // where that rounded up (negative positions).
     GroupF pos = p * res + 0.5f;
@@ -166,6 +187,48 @@ void encodeLevel(const LevelGrid& lv, const float* table, int features, int dims
     for (int q = 0; q < m; ++q)
       for (int c = 0; c < 8; ++c) __builtin_prefetch(table + size_t(g.index[c][q]) * F);
   };
+#if defined(__AVX512F__)
+  if constexpr (kF == 2) {
+    // Two features per entry are one 8-byte row: each corner of the whole group is two gathers
+    // of 8 rows, weighted in place (each weight duplicated over its row's two features), and
+    // each sample's two features are one 8-byte store. The same products and sums, in the same
+    // order, as the scalar loop below.
+    const __m512i dup_lo = _mm512_set_epi32(7, 7, 6, 6, 5, 5, 4, 4, 3, 3, 2, 2, 1, 1, 0, 0);
+    const __m512i dup_hi = _mm512_add_epi32(dup_lo, _mm512_set1_epi32(8));
+    const __m512i dst =
+        _mm512_mullo_epi32(_mm512_set_epi32(15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0),
+                           _mm512_set1_epi32(dims / 2));
+    const bool even_dims = dims % 2 == 0;
+    pipelinedGroups(n, prepare, [&](int64_t s0, int m, const CornerGroup& g) {
+      __m512 acc_lo = _mm512_setzero_ps(), acc_hi = _mm512_setzero_ps();
+      for (int c = 0; c < 8; ++c) {
+        const __m512i idx = _mm512_loadu_si512(g.index[c]);
+        const __m512 rows_lo =
+            _mm512_castpd_ps(_mm512_i32gather_pd(_mm512_castsi512_si256(idx), table, 8));
+        const __m512 rows_hi =
+            _mm512_castpd_ps(_mm512_i32gather_pd(_mm512_extracti64x4_epi64(idx, 1), table, 8));
+        const __m512 w = _mm512_loadu_ps(g.weight[c]);
+        acc_lo = _mm512_fmadd_ps(_mm512_permutexvar_ps(dup_lo, w), rows_lo, acc_lo);
+        acc_hi = _mm512_fmadd_ps(_mm512_permutexvar_ps(dup_hi, w), rows_hi, acc_hi);
+      }
+      float* o = out + s0 * dims + level * 2;
+      if (even_dims && m == kGroup && (reinterpret_cast<uintptr_t>(o) % 8) == 0) {
+        _mm512_i32scatter_pd(o, _mm512_castsi512_si256(dst), _mm512_castps_pd(acc_lo), 8);
+        _mm512_i32scatter_pd(o + 8 * dims, _mm512_castsi512_si256(dst), _mm512_castps_pd(acc_hi),
+                             8);
+        return;
+      }
+      float lanes[2 * kGroup];
+      _mm512_storeu_ps(lanes, acc_lo);
+      _mm512_storeu_ps(lanes + kGroup, acc_hi);
+      for (int q = 0; q < m; ++q) {
+        o[q * dims] = lanes[2 * q];
+        o[q * dims + 1] = lanes[2 * q + 1];
+      }
+    });
+    return;
+  }
+#endif
   pipelinedGroups(n, prepare, [&](int64_t s0, int m, const CornerGroup& g) {
     for (int q = 0; q < m; ++q) {
       float acc[8] = {0, 0, 0, 0, 0, 0, 0, 0};
@@ -182,7 +245,7 @@ void encodeLevel(const LevelGrid& lv, const float* table, int features, int dims
 
 template <int kF>
 void encodeLevelBackward(const LevelGrid& lv, const float* table, float* grad_level, int features,
-                         int dims, int level, const float* xyz, int64_t n, const float* d_out,
+                         const float* xyz, int64_t n, const float* d_out, int64_t stride,
                          uint64_t* touched_bits, float* d_xyz) {
   const int F = kF > 0 ? kF : features;
   auto prepare = [&](int64_t s0, int m, CornerGroup& g) {
@@ -201,7 +264,7 @@ void encodeLevelBackward(const LevelGrid& lv, const float* table, float* grad_le
   pipelinedGroups(n, prepare, [&](int64_t s0, int m, const CornerGroup& g) {
     for (int q = 0; q < m; ++q) {
       const int64_t s = s0 + q;
-      const float* go = d_out + s * dims + level * F;
+      const float* go = d_out + s * stride;
       float gof[8];
       for (int f = 0; f < F; ++f) gof[f] = go[f];
       float dp[3] = {0, 0, 0};
@@ -258,13 +321,14 @@ void HashEncoding::forwardLevel(int level, const float* xyz, int64_t n, float* o
 }
 
 void HashEncoding::backwardLevel(int level, const float* xyz, int64_t n, const float* d_out,
-                                 float* grad, uint64_t* touched_bits, float* d_xyz) const {
+                                 int64_t stride, float* grad, uint64_t* touched_bits,
+                                 float* d_xyz) const {
   const LevelGrid lv{float(resolution_[level]), uint32_t(resolution_[level]) + 2,
                      bool(dense_[level]), uint64_t(size_[level])};
   const int64_t off = offset_[level] * features_;
   byFeatures(features_, [&]<int kF>() {
-    encodeLevelBackward<kF>(lv, params_.data() + off, grad + off, features_, outputDims(), level,
-                            xyz, n, d_out, touched_bits, d_xyz);
+    encodeLevelBackward<kF>(lv, params_.data() + off, grad + off, features_, xyz, n, d_out, stride,
+                            touched_bits, d_xyz);
   });
 }
 
@@ -319,10 +383,10 @@ using ConstBlock = Eigen::Ref<const MatrixXf>;
 
 // y (rows of a x n) = a x, with negative values clamped to 0 when relu.
 template <typename Out>
-void layer(const MatrixXf& a, const ConstBlock& x, Out&& y, int n, bool relu) {
+void layer(const MatrixXf& a, const ConstBlock& x, Out&& y, int n, bool relu, gemm::Precision p) {
   if (gemm::supports(int(a.rows()))) {
     gemm::product(a.data(), int(a.rows()), int(a.cols()), x.data(), x.outerStride(), y.data(),
-                  y.outerStride(), n, relu);
+                  y.outerStride(), n, relu, nullptr, 0, p);
     return;
   }
   auto out = y.leftCols(n);
@@ -331,10 +395,11 @@ void layer(const MatrixXf& a, const ConstBlock& x, Out&& y, int n, bool relu) {
 }
 
 // d_weights = dy x^T over n samples.
-void weightGradient(const ConstBlock& dy, const ConstBlock& x, int n, MatrixXf& d_weights) {
+void weightGradient(const ConstBlock& dy, const ConstBlock& x, int n, MatrixXf& d_weights,
+                    gemm::Precision p) {
   if (gemm::supports(int(dy.rows()))) {
     gemm::outerSum(dy.data(), int(dy.rows()), dy.outerStride(), x.data(), int(x.rows()),
-                   x.outerStride(), n, d_weights.data());
+                   x.outerStride(), n, d_weights.data(), p);
     return;
   }
   d_weights.noalias() = dy.leftCols(n) * x.leftCols(n).transpose();
@@ -344,12 +409,12 @@ void weightGradient(const ConstBlock& dy, const ConstBlock& x, int n, MatrixXf& 
 // w_t holds w's transpose for the kernels.
 template <typename Out>
 void inputGradient(const MatrixXf& w, MatrixXf& w_t, const ConstBlock& dy, Out&& dx, int n,
-                   const MatrixXf* active) {
+                   const MatrixXf* active, gemm::Precision p) {
   if (gemm::supports(int(w.cols()))) {
     w_t = w.transpose();
     gemm::product(w_t.data(), int(w_t.rows()), int(w_t.cols()), dy.data(), dy.outerStride(),
                   dx.data(), dx.outerStride(), n, false, active ? active->data() : nullptr,
-                  active ? active->outerStride() : 0);
+                  active ? active->outerStride() : 0, p);
     return;
   }
   auto out = dx.leftCols(n);
@@ -361,10 +426,11 @@ void inputGradient(const MatrixXf& w, MatrixXf& w_t, const ConstBlock& dy, Out&&
 void Mlp::forward(const Eigen::Ref<const MatrixXf>& in, Eigen::Ref<MatrixXf> out, int n,
                   Workspace& ws) const {
   const int layers = hiddenLayers();
+  const gemm::Precision p = bf16_ ? gemm::Precision::kBfloat16 : gemm::Precision::kFloat32;
   for (int l = 0; l < layers; ++l)
     layer(weights_[l], l == 0 ? ConstBlock(in) : ConstBlock(ws.hidden[l - 1]), ws.hidden[l], n,
-          true);
-  layer(weights_[layers], ws.hidden[layers - 1], out, n, false);
+          true, p);
+  layer(weights_[layers], ws.hidden[layers - 1], out, n, false, p);
 }
 
 void Mlp::backward(const Eigen::Ref<const MatrixXf>& in, const Eigen::Ref<const MatrixXf>& d_out,
@@ -372,16 +438,17 @@ void Mlp::backward(const Eigen::Ref<const MatrixXf>& in, const Eigen::Ref<const 
   const int layers = hiddenLayers();
   if (ws.d_weights.size() != weights_.size())
     throw std::logic_error("Mlp::backward: the workspace was made for forward passes only");
-  weightGradient(d_out, ws.hidden[layers - 1], n, ws.d_weights[layers]);
+  const gemm::Precision p = bf16_ ? gemm::Precision::kBfloat16 : gemm::Precision::kFloat32;
+  weightGradient(d_out, ws.hidden[layers - 1], n, ws.d_weights[layers], p);
   for (int l = layers - 1; l >= 0; --l) {
     // ReLU: no gradient where the activation was clamped to zero.
     inputGradient(weights_[l + 1], ws.transposed[l + 1],
                   l == layers - 1 ? ConstBlock(d_out) : ConstBlock(ws.d_hidden[l + 1]),
-                  ws.d_hidden[l], n, &ws.hidden[l]);
+                  ws.d_hidden[l], n, &ws.hidden[l], p);
     weightGradient(ws.d_hidden[l], l == 0 ? ConstBlock(in) : ConstBlock(ws.hidden[l - 1]), n,
-                   ws.d_weights[l]);
+                   ws.d_weights[l], p);
   }
-  if (d_in) inputGradient(weights_[0], ws.transposed[0], ws.d_hidden[0], *d_in, n, nullptr);
+  if (d_in) inputGradient(weights_[0], ws.transposed[0], ws.d_hidden[0], *d_in, n, nullptr, p);
 }
 
 // ---------------------------------------------------------------------------------------------

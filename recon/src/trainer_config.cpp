@@ -24,13 +24,16 @@ const std::array<Parameter<H>, 5> kHash = {{
      &H::finest_resolution},
 }};
 
-const std::array<Parameter<T>, 32> kTrainer = {{
+const std::array<Parameter<T>, 33> kTrainer = {{
     {"density_hidden", "--density-hidden", "", 1, 1024, "density MLP's hidden width",
      &T::density_hidden},
     {"geometry_features", "--geometry-features", "", 1, 256,
      "density MLP's outputs (the first is log-density)", &T::geometry_features},
     {"color_hidden", "--color-hidden", "", 1, 1024, "colour MLP's hidden width", &T::color_hidden},
     {"color_layers", "--color-layers", "", 1, 16, "colour MLP's hidden layers", &T::color_layers},
+    {"mlp_bf16", "--mlp-bf16", "", 0, 0,
+     "MLP products on bfloat16 operands with float32 sums (weights and gradients stay float32)",
+     &T::mlp_bf16},
     {"iterations", "--iterations", "", 1, 1000000, "training steps", &T::iterations},
     {"samples_per_batch", "--samples-per-batch", "", 4096, 1 << 22,
      "samples per training batch (rays per batch adapt to hold about this many)",

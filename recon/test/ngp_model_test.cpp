@@ -70,7 +70,8 @@ TEST_P(HashEncodingGradients, MatchFiniteDifferences) {
   for (int l = 0; l < e.levels(); ++l) {
     std::vector<uint64_t> bits((e.levelSize(l) + 63) / 64, 0);
     std::vector<float> d_xyz(3 * n);
-    e.backwardLevel(l, xyz.data(), n, weight.data(), grad.data(), bits.data(), d_xyz.data());
+    e.backwardLevel(l, xyz.data(), n, weight.data() + l * e.features(), e.outputDims(), grad.data(),
+                    bits.data(), d_xyz.data());
     for (int i = 0; i < 3 * n; ++i) d_xyz_total[i] += d_xyz[i];
     // The marked entries are those with a gradient (40 samples: two whole groups of corners and
     // a part one), and no bit past the level's end is set.
@@ -153,6 +154,64 @@ TEST(MlpGemm, MatchesEigen) {
         gemm::outerSum(Ys.data(), M, Ys.rows(), X.data(), K, X.rows(), n, D.data());
         const MatrixXf outer = Ys.topRows(M) * Xn.transpose();
         EXPECT_LT((D - outer).cwiseAbs().maxCoeff(), 1e-4f) << M << " " << K << " " << n;
+      }
+}
+
+// The bfloat16 kernels: on operands that bfloat16 holds exactly and sums that float32 holds
+// exactly (small integers) they equal the float32 kernels exactly; on random operands they equal
+// float32 arithmetic on the operands rounded to bfloat16, up to the order of the sums, and stay
+// within bfloat16's rounding of the float32 result.
+TEST(MlpGemm, Bfloat16ProductsAreFloat32ProductsOfRoundedOperands) {
+  std::printf("bfloat16 instructions in this build: %s\n", gemm::bf16Instructions() ? "yes" : "no");
+  EXPECT_EQ(gemm::roundToBf16(1.f + 1.f / 256), 1.f);  // a tie: to even
+  EXPECT_EQ(gemm::roundToBf16(1.f + 3.f / 256), 1.f + 4.f / 256);
+  EXPECT_EQ(gemm::roundToBf16(-2.5f), -2.5f);
+  EXPECT_TRUE(std::isnan(gemm::roundToBf16(std::nanf(""))));
+  EXPECT_EQ(gemm::roundToBf16(INFINITY), INFINITY);
+  std::mt19937 rng(11);
+  std::uniform_int_distribution<int> small(-8, 8);
+  std::uniform_real_distribution<float> u(-1.f, 1.f);
+  using gemm::Precision;
+  for (const int M : {16, 32, 64, 80})
+    for (const int K : {1, 2, 3, 16, 33, 64})
+      for (const int n : {1, 2, 7, 13, 25, 30}) {
+        MatrixXf A(M, K), X(K + 2, n + 3), mask(M, n), Ys(M + 3, n);
+        for (auto* m : {&A, &X, &Ys})
+          for (int64_t i = 0; i < m->size(); ++i) m->data()[i] = float(small(rng));
+        for (int64_t i = 0; i < mask.size(); ++i) mask.data()[i] = u(rng);
+        MatrixXf Y32(M, n), Y16(M, n), D32(M, K), D16(M, K);
+        for (const bool relu : {false, true}) {
+          gemm::product(A.data(), M, K, X.data(), X.rows(), Y32.data(), M, n, relu);
+          gemm::product(A.data(), M, K, X.data(), X.rows(), Y16.data(), M, n, relu, nullptr, 0,
+                        Precision::kBfloat16);
+          EXPECT_EQ(Y16, Y32) << M << " " << K << " " << n;
+        }
+        gemm::product(A.data(), M, K, X.data(), X.rows(), Y32.data(), M, n, false, mask.data(), M);
+        gemm::product(A.data(), M, K, X.data(), X.rows(), Y16.data(), M, n, false, mask.data(), M,
+                      Precision::kBfloat16);
+        EXPECT_EQ(Y16, Y32);
+        gemm::outerSum(Ys.data(), M, Ys.rows(), X.data(), K, X.rows(), n, D32.data());
+        gemm::outerSum(Ys.data(), M, Ys.rows(), X.data(), K, X.rows(), n, D16.data(),
+                       Precision::kBfloat16);
+        EXPECT_EQ(D16, D32) << M << " " << K << " " << n;
+
+        // Random operands: against double arithmetic on the rounded operands, and near float32.
+        for (auto* m : {&A, &X, &Ys})
+          for (int64_t i = 0; i < m->size(); ++i) m->data()[i] = u(rng);
+        auto rounded = [](const MatrixXf& m) {
+          return m.unaryExpr([](float v) { return gemm::roundToBf16(v); }).cast<double>().eval();
+        };
+        const Eigen::MatrixXd Ar = rounded(A), Xr = rounded(X.topRows(K).leftCols(n)),
+                              Yr = rounded(Ys.topRows(M));
+        gemm::product(A.data(), M, K, X.data(), X.rows(), Y16.data(), M, n, false, nullptr, 0,
+                      Precision::kBfloat16);
+        const Eigen::MatrixXd exact = Ar * Xr;
+        EXPECT_LT((Y16.cast<double>() - exact).cwiseAbs().maxCoeff(), 1e-5 * K);
+        const MatrixXf full = A * X.topRows(K).leftCols(n);
+        EXPECT_LT((Y16 - full).cwiseAbs().maxCoeff(), 0.01f * std::sqrt(float(K)));
+        gemm::outerSum(Ys.data(), M, Ys.rows(), X.data(), K, X.rows(), n, D16.data(),
+                       Precision::kBfloat16);
+        EXPECT_LT((D16.cast<double>() - Yr * Xr.transpose()).cwiseAbs().maxCoeff(), 1e-5 * n);
       }
 }
 

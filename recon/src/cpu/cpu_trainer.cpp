@@ -49,6 +49,8 @@ CpuTrainer::CpuTrainer(const TrainerConfig& config, TrainingData data, const Sce
       corrections_(givenPoses(data_)),
       occupancy_(config, box) {
   if (data_.views.empty()) throw std::invalid_argument("trainer: no training views");
+  density_mlp_.setBfloat16(config_.mlp_bf16);
+  color_mlp_.setBfloat16(config_.mlp_bf16);
   const CameraIntrinsics& k = data_.intrinsics;
   pixel_dirs_.resize(size_t(k.width) * k.height);
   for (int v = 0; v < k.height; ++v)
@@ -177,6 +179,14 @@ double CpuTrainer::backward(int64_t rays, int64_t compacted) {
     Eigen::Ref<MatrixXf> d_enc = b.d_enc.middleCols(s0, n);
     density_mlp_.backward(b.enc_c.middleCols(s0, n), b.d_geo.middleCols(s0, n), int(n), b.dws[k],
                           &d_enc);
+    // The encoding's gradient again with each level's features in a block of their own, so that
+    // each level's backward reads one dense stream instead of 8 bytes of every sample's column.
+    const int F = encoding_.features(), L = encoding_.levels();
+    for (int l = 0; l < L; ++l) {
+      float* out = &b.d_enc_levels[(size_t(l) * compacted + s0) * F];
+      for (int64_t j = 0; j < n; ++j)
+        for (int f = 0; f < F; ++f) out[j * F + f] = d_enc(l * F + f, j);
+    }
   });
   // Weight gradients: block partial sums reduced in block order.
   size_t wi = 0;
@@ -202,7 +212,9 @@ void CpuTrainer::applyUpdates(int64_t rays, int64_t compacted, double lr) {
   const auto hash_start = std::chrono::steady_clock::now();
   parallelFor(levels, [&](int64_t l) {
     if (l >= active_levels_) return;  // not yet trained (coarse to fine)
-    encoding_.backwardLevel(int(l), b.unit_c.data(), compacted, b.d_enc.data(), hash_grad_.data(),
+    const int F = encoding_.features();
+    encoding_.backwardLevel(int(l), b.unit_c.data(), compacted,
+                            &b.d_enc_levels[size_t(l) * compacted * F], F, hash_grad_.data(),
                             touched_bits_[l].data(),
                             poses ? &b.d_xyz[size_t(l) * 3 * compacted] : nullptr);
   });

@@ -1,5 +1,8 @@
 #include "cpu/occupancy_grid.h"
 
+#include <algorithm>
+#include <utility>
+
 namespace ngpmpc::recon::cpu {
 
 OccupancyGrid::OccupancyGrid(const TrainerConfig& config, const SceneBox& box)
@@ -63,8 +66,18 @@ void OccupancyGrid::update(bool full, int iteration, const DensityFunction& eval
     toUnit(p, &unit_[3 * i]);
   }
   evaluate(unit_.data(), m, sigma_.data());
+  // The grid-wide passes run over the cores in fixed chunks; each cell is one chunk's, so the
+  // values are the same on any thread count.
+  constexpr int64_t kChunk = int64_t(1) << 16;
+  const int64_t chunks = (cells + kChunk - 1) / kChunk;
+  auto chunk = [&](int64_t k) {
+    return std::pair<int64_t, int64_t>(k * kChunk, std::min(cells, (k + 1) * kChunk));
+  };
   const float decay = float(config_.occupancy_decay);
-  for (float& v : density_) v *= decay;
+  parallelFor(chunks, [&](int64_t k) {
+    const auto [lo, hi] = chunk(k);
+    for (int64_t i = lo; i < hi; ++i) density_[i] *= decay;
+  });
   for (int64_t i = 0; i < m; ++i) {
     float& v = density_[cells_[i]];
     v = full ? sigma_[i] : std::max(v, sigma_[i]);
@@ -80,16 +93,30 @@ void OccupancyGrid::update(bool full, int iteration, const DensityFunction& eval
   // While warming up nothing is skipped: a cell whose density has not moved yet would otherwise
   // fall under the mean as soon as anything else grows, and never be trained again.
   const int warm = int(config_.occupancy_warmup_fraction * config_.iterations);
-  occupied_.clear();
-  int64_t occupied0 = 0;
-  for (int64_t cell = 0; cell < cells; ++cell) {
-    const bool on = iteration < warm || density_[cell] > std::ldexp(thr, -int(cell / g3));
-    bits_[cell] = on;
-    if (on) {
-      occupied_.push_back(cell);
-      if (cell < g3) ++occupied0;
+  float cascade_thr[8];
+  for (int c = 0; c < config_.cascades; ++c) cascade_thr[c] = std::ldexp(thr, -c);
+  std::vector<int64_t> counts(size_t(chunks) + 1, 0);
+  parallelFor(chunks, [&](int64_t k) {
+    const auto [lo, hi] = chunk(k);
+    int64_t on_cells = 0;
+    for (int64_t cell = lo; cell < hi; ++cell) {
+      const bool on = iteration < warm || density_[cell] > cascade_thr[cell / g3];
+      bits_[cell] = on;
+      on_cells += on;
     }
-  }
+    counts[size_t(k) + 1] = on_cells;
+  });
+  for (int64_t k = 0; k < chunks; ++k) counts[size_t(k) + 1] += counts[size_t(k)];
+  // The occupied cells in index order, each chunk writing its own span.
+  occupied_.resize(size_t(counts[size_t(chunks)]));
+  parallelFor(chunks, [&](int64_t k) {
+    const auto [lo, hi] = chunk(k);
+    int64_t j = counts[size_t(k)];
+    for (int64_t cell = lo; cell < hi; ++cell)
+      if (bits_[cell]) occupied_[size_t(j++)] = cell;
+  });
+  const int64_t occupied0 =
+      std::lower_bound(occupied_.begin(), occupied_.end(), g3) - occupied_.begin();
   occupied_share_ = double(occupied0) / double(g3);
 }
 

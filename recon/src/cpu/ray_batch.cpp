@@ -40,6 +40,7 @@ void RayBatch::allocate(int64_t rays, int64_t samples, const Mlp& dmlp, const Ml
   d_col_in.setZero(cmlp.inputs(), samples);
   d_geo.setZero(dmlp.outputs(), samples);
   d_enc.setZero(enc_dims, samples);
+  d_enc_levels.assign(size_t(enc_dims) * samples, 0.f);
   unit_c.assign(3 * samples, 0);
   d_sigma.assign(samples, 0);
   if (want_dxyz) d_xyz.assign(size_t(levels) * 3 * samples, 0);

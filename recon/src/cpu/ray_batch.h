@@ -29,6 +29,7 @@ struct RayBatch {
   std::vector<int64_t> src;
   MatrixXf enc_c, col_in, col_out, d_col_out, d_col_in, d_geo, d_enc;
   std::vector<float> unit_c, d_sigma;
+  std::vector<float> d_enc_levels;       // levels x F x compacted: d_enc, one level per block
   std::vector<float> d_xyz;              // levels x 3 x compacted
   std::vector<Mlp::Workspace> mws;       // density MLP over the marched samples
   std::vector<Mlp::Workspace> dws, cws;  // density and colour MLPs over the compacted samples

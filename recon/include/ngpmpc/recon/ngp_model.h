@@ -57,11 +57,13 @@ class HashEncoding {
   void forwardLevel(int level, const float* xyz, int64_t n, float* out) const;
 
   /// Adds d(loss)/d(table) for one level to `grad` (same layout as parameters(), all zeros
-  /// where not touched) given d(loss)/d(encoding) `d_out` (outputDims() x n), and sets the bit
-  /// of every entry it touches in `touched_bits` (one bit per entry of the level). With `d_xyz`
-  /// not null it also writes this level's d(loss)/d(xyz) (3 x n, overwritten).
-  void backwardLevel(int level, const float* xyz, int64_t n, const float* d_out, float* grad,
-                     uint64_t* touched_bits, float* d_xyz) const;
+  /// where not touched) given this level's d(loss)/d(encoding) `d_out`: its F features of
+  /// point i at d_out + i * stride (the level's rows of an outputDims() x n matrix with stride
+  /// outputDims(), or one level's own F x n block with stride F). Sets the bit of every entry it
+  /// touches in `touched_bits` (one bit per entry of the level). With `d_xyz` not null it also
+  /// writes this level's d(loss)/d(xyz) (3 x n, overwritten).
+  void backwardLevel(int level, const float* xyz, int64_t n, const float* d_out, int64_t stride,
+                     float* grad, uint64_t* touched_bits, float* d_xyz) const;
 
   /// All levels of n points, serially (used for dense density queries, one call per thread).
   void forward(const float* xyz, int64_t n, float* out) const;
@@ -79,6 +81,12 @@ class HashEncoding {
 class Mlp {
  public:
   Mlp(int inputs, int hidden, int hidden_layers, int outputs, uint64_t seed);
+
+  /// With bfloat16, the products of layers whose outputs are a multiple of 16 wide read their
+  /// operands rounded to bfloat16 and sum in float32 (AVX-512 BF16 where the build has it; the
+  /// same arithmetic otherwise). The weights, activations and gradients stay float32.
+  void setBfloat16(bool on) { bf16_ = on; }
+  bool bfloat16() const { return bf16_; }
 
   int inputs() const { return inputs_; }
   int outputs() const { return outputs_; }
@@ -109,6 +117,7 @@ class Mlp {
 
  private:
   int inputs_, hidden_, outputs_;
+  bool bf16_ = false;
   std::vector<MatrixXf> weights_;
 };
 

@@ -24,6 +24,8 @@ struct TrainerConfig {
   int geometry_features = 16;  ///< density-MLP outputs; the first is log-density
   int color_hidden = 64;
   int color_layers = 2;
+  /// The MLPs' products on bfloat16 operands, summed in float32 (Mlp::setBfloat16).
+  bool mlp_bf16 = false;
 
   int iterations = 3500;            ///< training steps
   int samples_per_batch = 1 << 16;  ///< rays per batch adapt to hold about this many samples
