@@ -42,6 +42,31 @@ double gemmGflops() {
   return 2.0 * 64 * 64 * double(n) * reps / s / 1e9;
 }
 
+// One thread through the colour MLP's shape (32 -> 64 -> 64 -> 3, blocks of 256 samples),
+// forward and backward with the input gradient, as the trainer runs it: GFLOP/s of the
+// multiply-adds, in float32 or on bfloat16 operands.
+double mlpBlockGflops(bool bf16) {
+  recon::Mlp mlp(32, 64, 2, 3, 7);
+  mlp.setBfloat16(bf16);
+  const int n = 256;
+  recon::Mlp::Workspace ws = mlp.makeWorkspace(n);
+  const recon::MatrixXf in = recon::MatrixXf::Random(32, n);
+  const recon::MatrixXf d_out = recon::MatrixXf::Random(3, n) * 1e-3f;
+  recon::MatrixXf out(3, n), d_in(32, n);
+  Eigen::Ref<recon::MatrixXf> d_in_ref(d_in);
+  auto pass = [&] {
+    mlp.forward(in, out, n, ws);
+    mlp.backward(in, d_out, n, ws, &d_in_ref);
+  };
+  pass();
+  const int reps = 2000;
+  const double s = bench::seconds([&] {
+    for (int r = 0; r < reps; ++r) pass();
+  });
+  const double macs = 64.0 * 32 + 64 * 64 + 3 * 64;  // per sample and product
+  return 2.0 * 3 * macs * n * reps / s / 1e9;        // forward, weight and input gradients
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -107,7 +132,8 @@ int main(int argc, char** argv) {
   const recon::TrainingStats& a = trainer->stats();
   std::printf(
       "per step (ms): occupancy %.1f, rays+march %.1f, encode %.1f, density MLP %.1f, "
-      "compact+colour+composite %.1f, MLP backward %.1f, hash backward %.1f, adam+poses %.1f\n",
+      "compact+colour+composite %.1f, MLP backward %.1f, hash backward and Adam %.1f, "
+      "MLP Adam+poses %.1f\n",
       1e3 * (a.seconds_occupancy - before.seconds_occupancy) / steps,
       1e3 * (a.seconds_march - before.seconds_march) / steps,
       1e3 * (a.seconds_encode - before.seconds_encode) / steps,
@@ -135,6 +161,11 @@ int main(int argc, char** argv) {
       marched / steps, kept / steps, 8.0 * h.levels * marched / steps / 1e6,
       8.0 * h.levels * kept / steps / 1e6, flops / steps / 1e9, entries / steps / 1e6);
   std::printf("dense GEMM (64x64 by 64x262144, float, same run): %.1f GFLOP/s\n", gflops);
+  const double mlp32 = mlpBlockGflops(false), mlp16 = mlpBlockGflops(true);
+  std::printf(
+      "colour MLP blocks, one thread (256 samples, forward and backward): %.1f GFLOP/s float32, "
+      "%.1f GFLOP/s bfloat16 operands (%s)\n",
+      mlp32, mlp16, recon::mlpBf16Instructions() ? "VDPBF16PS" : "emulated in float32");
   std::printf("train loss %.5f, psnr %.2f dB, occupied %.1f %% of cascade 0\n",
               trainer->stats().loss_ema, trainer->stats().psnr,
               100 * trainer->stats().occupied_share);

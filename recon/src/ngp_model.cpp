@@ -338,6 +338,8 @@ void HashEncoding::forward(const float* xyz, int64_t n, float* out) const {
 
 // ---------------------------------------------------------------------------------------------
 
+bool mlpBf16Instructions() { return gemm::bf16Instructions(); }
+
 Mlp::Mlp(int inputs, int hidden, int hidden_layers, int outputs, uint64_t seed)
     : inputs_(inputs), hidden_(hidden), outputs_(outputs) {
   if (inputs < 1 || hidden < 1 || hidden_layers < 1 || outputs < 1)

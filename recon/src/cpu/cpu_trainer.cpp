@@ -188,16 +188,30 @@ double CpuTrainer::backward(int64_t rays, int64_t compacted) {
         for (int f = 0; f < F; ++f) out[j * F + f] = d_enc(l * F + f, j);
     }
   });
-  // Weight gradients: block partial sums reduced in block order.
+  // Weight gradients: block partial sums reduced in block order, each matrix in column ranges
+  // over the cores.
+  struct Range {
+    size_t matrix;
+    const Mlp* mlp;
+    int layer;
+    int64_t begin, end;  // elements
+  };
+  std::vector<Range> ranges;
   size_t wi = 0;
-  for (const Mlp* m : {&density_mlp_, &color_mlp_}) {
-    for (int l = 0; l <= m->hiddenLayers(); ++l, ++wi) {
-      MatrixXf& g = mlp_grad_[wi];
-      g.setZero();
-      for (int64_t k = 0; k < blocks; ++k)
-        g += (m == &density_mlp_ ? b.dws[k] : b.cws[k]).d_weights[l];
+  for (const Mlp* m : {&density_mlp_, &color_mlp_})
+    for (int l = 0; l <= m->hiddenLayers(); ++l, ++wi)
+      for (int64_t e = 0; e < mlp_grad_[wi].size(); e += 1024)
+        ranges.push_back({wi, m, l, e, std::min<int64_t>(mlp_grad_[wi].size(), e + 1024)});
+  parallelFor(int64_t(ranges.size()), [&](int64_t i) {
+    const Range& r = ranges[size_t(i)];
+    float* g = mlp_grad_[r.matrix].data();
+    std::fill(g + r.begin, g + r.end, 0.f);
+    for (int64_t k = 0; k < blocks; ++k) {
+      const float* d =
+          (r.mlp == &density_mlp_ ? b.dws[k] : b.cws[k]).d_weights[size_t(r.layer)].data();
+      for (int64_t e = r.begin; e < r.end; ++e) g[e] += d[e];
     }
-  }
+  });
   double loss = 0;
   for (int64_t r = 0; r < rays; ++r) loss += b.ray_loss[r];
   return loss / (3.0 * double(rays));
@@ -210,23 +224,25 @@ void CpuTrainer::applyUpdates(int64_t rays, int64_t compacted, double lr) {
       config_.refine_poses && iteration_ >= int(config_.pose_start_fraction * config_.iterations);
   const int levels = encoding_.levels();
   const auto hash_start = std::chrono::steady_clock::now();
-  parallelFor(levels, [&](int64_t l) {
-    if (l >= active_levels_) return;  // not yet trained (coarse to fine)
-    const int F = encoding_.features();
-    encoding_.backwardLevel(int(l), b.unit_c.data(), compacted,
-                            &b.d_enc_levels[size_t(l) * compacted * F], F, hash_grad_.data(),
-                            touched_bits_[l].data(),
-                            poses ? &b.d_xyz[size_t(l) * 3 * compacted] : nullptr);
-  });
-  const auto hash_end = std::chrono::steady_clock::now();
   AdamConfig adam;
   adam.learning_rate = lr;
   std::atomic<int64_t> updated{0};
+  // Each level's backward and then its Adam step in one task: the level's gradients are all in
+  // once its own backward is done (levels share nothing), and the step then finds them, and the
+  // parameters the position gradient read, still in cache.
   parallelFor(levels, [&](int64_t l) {
+    if (l < active_levels_) {  // else not yet trained (coarse to fine)
+      const int F = encoding_.features();
+      encoding_.backwardLevel(int(l), b.unit_c.data(), compacted,
+                              &b.d_enc_levels[size_t(l) * compacted * F], F, hash_grad_.data(),
+                              touched_bits_[l].data(),
+                              poses ? &b.d_xyz[size_t(l) * 3 * compacted] : nullptr);
+    }
     updated += hash_adam_.update(encoding_.parameters().data(), hash_grad_.data(),
                                  touched_bits_[l].data(), encoding_.levelSize(int(l)),
                                  encoding_.levelOffset(int(l)), adam, lr, step);
   });
+  const auto hash_end = std::chrono::steady_clock::now();
   stats_.hash_entries_updated = updated;
   AdamConfig mlp = adam;
   mlp.weight_decay = config_.mlp_weight_decay;

@@ -76,6 +76,10 @@ class HashEncoding {
   std::vector<float> params_;
 };
 
+/// Whether the MLPs' bfloat16 products run on the CPU's bfloat16 dot-product instructions in
+/// this build (AVX-512 BF16), rather than the same arithmetic in float32.
+bool mlpBf16Instructions();
+
 /// A bias-free MLP with ReLU hidden layers and a linear output (instant-ngp's fully fused MLPs
 /// have no biases either). Activations of a batch live in caller-owned buffers.
 class Mlp {

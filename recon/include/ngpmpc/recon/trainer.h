@@ -124,7 +124,9 @@ struct TrainingStats {
   double samples_per_second = 0;
   double mean_pose_correction_m = 0, mean_pose_correction_deg = 0;
   double mean_abs_log_exposure = 0;  ///< of the per-frame exposure gains
-  /// Seconds spent in each phase, summed over all steps so far.
+  /// Seconds spent in each phase, summed over all steps so far. seconds_hash_backward is the
+  /// hash encoding's backward with its sparse Adam step (one task per level); seconds_adam holds
+  /// it too, with the MLPs', background's, exposures' and poses' updates.
   double seconds_occupancy = 0, seconds_march = 0, seconds_encode = 0, seconds_density_mlp = 0,
          seconds_color = 0, seconds_backward = 0, seconds_hash_backward = 0, seconds_adam = 0;
 };
