@@ -40,7 +40,7 @@ inline Words loadWords(const uint32_t* p) {
 // A float's bits rounded to bfloat16 in the high half (to nearest, ties to even; NaN stays
 // NaN), for scalars and for 16 lanes at once.
 template <typename U>
-inline U roundedBits(U b) {
+inline U roundedBits(const U& b) {
   const U r = (b + 0x7fffu + ((b >> 16) & 1u)) & 0xffff0000u;
   return ((b & 0x7fffffffu) > 0x7f800000u) ? ((b | 0x00400000u) & 0xffff0000u) : r;
 }
