@@ -18,12 +18,20 @@ DenseGrid esdfFromMesh(const Mesh& mesh, const DenseGrid& field_grid, const Grid
     const double near_surface = 2 * o.mesh_voxel_m;
     Progress progress("esdf", nx, "slices");
     tbb::parallel_for(0, nx, [&](int i) {
-      for (int j = 0; j < ny; ++j)
+      for (int j = 0; j < ny; ++j) {
+        // Distance is 1-Lipschitz: the previous point's distance plus the step bounds this one's,
+        // which lets the search prune everything farther (the same answer, found sooner: the
+        // triangle at the least distance is never pruned, and is met in the same order).
+        double bound = std::numeric_limits<double>::infinity();
+        Eigen::Vector3d previous = Eigen::Vector3d::Zero();
         for (int k = 0; k < nz; ++k) {
           const Eigen::Vector3d p = esdf_spec.point(i, j, k);
+          if (k > 0) bound = (bound + (p - previous).norm()) * (1 + 1e-9) + 1e-9;
           Eigen::Vector3d q;
           int tri = -1;
-          const double d = index.closest(p, std::numeric_limits<double>::infinity(), &q, &tri);
+          const double d = index.closest(p, bound, &q, &tri);
+          bound = d;
+          previous = p;
           bool inside = field_grid.sample(p) < 0;
           // Within two density voxels of the surface the interpolated field and the mesh can
           // disagree about the side; the side of the closest triangle decides there (OpenVDB's
@@ -31,6 +39,7 @@ DenseGrid esdfFromMesh(const Mesh& mesh, const DenseGrid& field_grid, const Grid
           if (tri >= 0 && d < near_surface && d > 1e-9) inside = (p - q).dot(index.normal(tri)) < 0;
           esdf.at(i, j, k) = float((inside ? -d : d) + o.surface_offset_m);
         }
+      }
       progress.advance();
     });
     progress.finish();
