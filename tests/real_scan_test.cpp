@@ -22,6 +22,7 @@
 #include "cli_run.h"
 #include "ngpmpc/sim/metrics.h"
 #include "ngpmpc/sim/scene.h"
+#include "number_text.h"
 
 namespace {
 
@@ -38,16 +39,6 @@ ngpmpc::test::CliResult run(const std::string& args) {
   std::printf("%s %s\n", cli.c_str(), args.c_str());
   std::fflush(stdout);
   return ngpmpc::test::runCli(cli, args);
-}
-
-std::string joined(const double* v, int n) {
-  std::string s;
-  char buf[32];
-  for (int i = 0; i < n; ++i) {
-    std::snprintf(buf, sizeof buf, "%s%.9g", i ? "," : "", v[i]);
-    s += buf;
-  }
-  return s;
 }
 
 // The board printed by the renderer's `charuco` texture, in OpenCV's board frame: its corner at
@@ -67,16 +58,12 @@ std::optional<SceneBoard> findBoard(const ngpmpc::sim::Scene& scene) {
     T_obj_board.linear() = Eigen::Vector3d(1, -1, -1).asDiagonal();
     const Eigen::Isometry3d T_base_board = o.T_base_object * T_obj_board;
     const Eigen::Quaterniond q(T_base_board.linear());
-    const double pose[7] = {T_base_board.translation().x(),
-                            T_base_board.translation().y(),
-                            T_base_board.translation().z(),
-                            q.x(),
-                            q.y(),
-                            q.z(),
-                            q.w()};
-    const double spec[4] = {double(m.board_squares_x), double(m.board_squares_y), m.board_square_m,
-                            m.board_marker_m};
-    return SceneBoard{joined(spec, 4) + "," + std::to_string(m.board_dictionary), joined(pose, 7)};
+    Eigen::VectorXd pose(7), spec(4);
+    const Eigen::Vector3d t = T_base_board.translation();
+    pose << t.x(), t.y(), t.z(), q.x(), q.y(), q.z(), q.w();
+    spec << m.board_squares_x, m.board_squares_y, m.board_square_m, m.board_marker_m;
+    return SceneBoard{ngpmpc::test::joinNumbers(spec) + "," + std::to_string(m.board_dictionary),
+                      ngpmpc::test::joinNumbers(pose)};
   }
   return std::nullopt;
 }
@@ -117,10 +104,11 @@ TEST(RealScan, BoardScenePosedByColmapIsWithinThePapersRow) {
   RecordProperty("mean_centre_error_mm", std::to_string(1e3 * mean));
   EXPECT_LT(mean, 0.005);
 
-  const Eigen::Vector3d lo = scene.workspace_min, hi = scene.workspace_max;
-  const double box[6] = {lo.x(), lo.y(), lo.z(), hi.x(), hi.y(), hi.z()};
+  Eigen::VectorXd box(6);
+  const Eigen::Vector3d &lo = scene.workspace_min, &hi = scene.workspace_max;
+  box << lo.x(), lo.y(), lo.z(), hi.x(), hi.y(), hi.z();
   r = run("reconstruct " + (dir / "posed" / "transforms.json").string() + " --out " +
-          (dir / "recon").string() + " --workspace " + joined(box, 6));
+          (dir / "recon").string() + " --workspace " + ngpmpc::test::joinNumbers(box));
   ASSERT_EQ(r.status, 0) << r.output;
   r = run("eval-esdf " + scene_path + " " + (dir / "recon" / "esdf.vdb").string() + " --json " +
           (dir / "table1.json").string());

@@ -210,9 +210,9 @@ inline void outerTile(const typename T::Element* Y, int64_t ldy, const typename 
 }
 
 // Bands of 32 rows: a 64-row band's 4 x 4 tile reads its four rows of Y again for each column
-// of D (GCC folds them into the multiply-adds), which made it load-bound at about half the rate
-// of the 2 x 8 tile (measured on 64 x 32 and 64 x 64 shapes). Columns of D per tile: 8 (and 16)
-// divide the inner sizes of these MLPs (16, 32, 64), so no column takes the one-column tail.
+// of D (GCC folds them into the multiply-adds), four loads per four multiply-adds, where the
+// 2 x 8 tile keeps its two rows in registers. Columns of D per tile: 8 (and 16) divide the inner
+// sizes of these MLPs (16, 32, 64), so no column takes the one-column tail.
 template <typename T>
 void outerBands(const typename T::Element* Y, int M, int64_t ldy, const typename T::Element* X,
                 int K, int64_t ldx, int64_t n, float* D) {

@@ -62,7 +62,11 @@ CpuTrainer::CpuTrainer(const TrainerConfig& config, TrainingData data, const Sce
   for (int l = 0; l < encoding_.levels(); ++l)
     touched_bits_[l].assign((encoding_.levelSize(l) + 63) / 64, 0);
   for (const Mlp* m : {&density_mlp_, &color_mlp_})
-    for (const MatrixXf& w : m->weights()) {
+    for (int l = 0; l <= m->hiddenLayers(); ++l) {
+      const MatrixXf& w = m->weights()[size_t(l)];
+      for (int64_t e = 0; e < w.size(); e += 1024)
+        mlp_grad_ranges_.push_back(
+            {mlp_grad_.size(), m == &density_mlp_, l, e, std::min<int64_t>(w.size(), e + 1024)});
       mlp_adam_.emplace_back(w.size());
       mlp_grad_.emplace_back(MatrixXf::Zero(w.rows(), w.cols()));
     }
@@ -188,27 +192,13 @@ double CpuTrainer::backward(int64_t rays, int64_t compacted) {
         for (int f = 0; f < F; ++f) out[j * F + f] = d_enc(l * F + f, j);
     }
   });
-  // Weight gradients: block partial sums reduced in block order, each matrix in column ranges
-  // over the cores.
-  struct Range {
-    size_t matrix;
-    const Mlp* mlp;
-    int layer;
-    int64_t begin, end;  // elements
-  };
-  std::vector<Range> ranges;
-  size_t wi = 0;
-  for (const Mlp* m : {&density_mlp_, &color_mlp_})
-    for (int l = 0; l <= m->hiddenLayers(); ++l, ++wi)
-      for (int64_t e = 0; e < mlp_grad_[wi].size(); e += 1024)
-        ranges.push_back({wi, m, l, e, std::min<int64_t>(mlp_grad_[wi].size(), e + 1024)});
-  parallelFor(int64_t(ranges.size()), [&](int64_t i) {
-    const Range& r = ranges[size_t(i)];
+  // Weight gradients: block partial sums reduced in block order, in ranges over the cores.
+  parallelFor(int64_t(mlp_grad_ranges_.size()), [&](int64_t i) {
+    const GradientRange& r = mlp_grad_ranges_[size_t(i)];
     float* g = mlp_grad_[r.matrix].data();
     std::fill(g + r.begin, g + r.end, 0.f);
     for (int64_t k = 0; k < blocks; ++k) {
-      const float* d =
-          (r.mlp == &density_mlp_ ? b.dws[k] : b.cws[k]).d_weights[size_t(r.layer)].data();
+      const float* d = (r.density ? b.dws[k] : b.cws[k]).d_weights[size_t(r.layer)].data();
       for (int64_t e = r.begin; e < r.end; ++e) g[e] += d[e];
     }
   });

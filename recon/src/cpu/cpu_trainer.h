@@ -80,6 +80,14 @@ class CpuTrainer final : public RadianceFieldTrainer {
   SparseAdam hash_adam_;
   std::vector<DenseAdam> mlp_adam_;  // density layers then colour layers
   std::vector<MatrixXf> mlp_grad_;
+  // The weight gradients in ranges of elements, each summed over the blocks by one task.
+  struct GradientRange {
+    size_t matrix;  // into mlp_grad_
+    bool density;   // of the density MLP, else the colour MLP
+    int layer;
+    int64_t begin, end;  // elements
+  };
+  std::vector<GradientRange> mlp_grad_ranges_;
   EnvironmentMap background_;
   std::vector<double> ray_pose_grad_;      // 6 per ray
   std::vector<double> ray_exposure_grad_;  // 3 per ray
