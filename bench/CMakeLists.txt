@@ -1,6 +1,6 @@
 # Benchmark programs: run them by hand and record results in docs/BENCHMARKS.md.
 foreach(name gt_esdf_bench render_bench mppi_bench ngp_trainer_bench ngp_threshold_sweep
-             ngp_table1 roofline_bench)
+             ngp_table1 roofline_bench depth_maps_bench)
   add_executable(${name} ${name}.cpp)
   target_link_libraries(${name} PRIVATE ngpmpc_sim ngpmpc_recon TBB::tbb)
   target_compile_definitions(${name} PRIVATE NGPMPC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")

@@ -233,6 +233,60 @@ TEST(FloaterCarving, SlabSeenThroughIsFreedAndTheSphereStays) {
 
 // A dense speck in the air is freed; the sphere resting on the table, the table, and a larger
 // block in the air stay.
+// Every pixel of a depth map over a uniform layer of density: the ray stops where its optical
+// depth through the layer reaches -log(transmittance), and rays that miss it see nothing.
+TEST(DepthMaps, EveryRayStopsAtItsOpticalDepthInAUniformLayer) {
+  const float layer_top = 0.06f, sigma = 100.f;  // 1/m, from the grid's bottom up to the top
+  const GridSpec g =
+      GridSpec::covering(Eigen::Vector3d(0.3, -0.2, 0.0), Eigen::Vector3d(0.7, 0.2, 0.1), 0.002);
+  DenseGrid density(g);
+  for (int i = 0; i < g.dims.x(); ++i)
+    for (int j = 0; j < g.dims.y(); ++j)
+      for (int k = 0; k < g.dims.z(); ++k)
+        density.at(i, j, k) = g.point(i, j, k).z() <= layer_top ? sigma : 0.01f;
+  const std::vector<Eigen::Isometry3d> poses = {
+      lookAt(Eigen::Vector3d(0.5, 0.0, 0.4), Eigen::Vector3d(0.52, 0.01, 0.0)),
+      lookAt(Eigen::Vector3d(0.35, 0.1, 0.25), Eigen::Vector3d(0.55, -0.05, 0.0))};
+  const double transmittance = 0.5;
+  const DepthMaps maps = renderDepthMaps(density, kCamera, poses, 0.5, transmittance);
+  const double inside = -std::log(transmittance) / sigma;  // along the ray, past the top
+  int checked = 0, missed = 0;
+  double worst = 0;
+  std::string where;
+  for (size_t v = 0; v < poses.size(); ++v)
+    for (int b = 0; b < maps.height; ++b)
+      for (int a = 0; a < maps.width; ++a) {
+        const Eigen::Vector3d d =
+            (poses[v].linear() *
+             Eigen::Vector3d((a - maps.cx) / maps.fx, (b - maps.cy) / maps.fy, 1).normalized());
+        const Eigen::Vector3d o = poses[v].translation();
+        const float range = maps.range_m[v][size_t(b) * maps.width + a];
+        const double t_top = (layer_top - o.z()) / d.z();
+        const Eigen::Vector3d top = o + t_top * d, stop = o + (t_top + inside) * d;
+        // Clear of the grid's sides (where a ray may leave before it stops), both at the top
+        // and where it stops.
+        const auto clear = [&](const Eigen::Vector3d& p) {
+          return p.x() > 0.31 && p.x() < 0.69 && p.y() > -0.19 && p.y() < 0.19;
+        };
+        if (d.z() > -0.2 || !clear(top) || !clear(stop)) {
+          if (d.z() > 0) missed += std::isinf(range) ? 0 : 1;  // looking up: nothing to hit
+          continue;
+        }
+        // The layer's top edge is smeared over a voxel by the interpolation.
+        const double excess = std::abs(range - (t_top + inside)) - 0.002 / -d.z();
+        if (excess > worst) {
+          worst = excess;
+          where = "view " + std::to_string(v) + ", pixel " + std::to_string(a) + ", " +
+                  std::to_string(b) + ": " + std::to_string(range) + " m against " +
+                  std::to_string(t_top + inside);
+        }
+        ++checked;
+      }
+  EXPECT_EQ(worst, 0) << where;
+  EXPECT_GT(checked, 5000);
+  EXPECT_EQ(missed, 0);
+}
+
 TEST(SpeckRemoval, SmallDensityInTheAirIsFreed) {
   const Eigen::Vector3f c(0.5f, 0.f, 0.04f);
   const Eigen::AlignedBox3f speck(Eigen::Vector3f(0.45f, -0.07f, 0.09f),

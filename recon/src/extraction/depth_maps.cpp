@@ -2,8 +2,13 @@
 // carving): a march through the trilinearly interpolated density with empty-space skipping.
 #include <limits>
 #include <stdexcept>
+#include <string>
 
 #include "extraction/stages.h"
+
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
 
 namespace ngpmpc::recon {
 namespace {
@@ -25,6 +30,157 @@ inline bool slab(const Eigen::Vector3f& o, const Eigen::Vector3f& inv_d, const E
 }
 
 constexpr int kBlock = 8;  // voxels per side of the empty-space-skipping blocks
+
+// What the march of one view's rays reads.
+struct MarchGrid {
+  const float* density;    // the grid's values (z fastest)
+  const float* block_max;  // the largest density each kBlock^3 block interpolates to
+  Eigen::Vector3i n, nb;   // samples and blocks per axis
+  float voxel, step, target, skip_below;
+};
+
+// One ray, in index coordinates: its direction and where it enters and leaves the grid.
+struct RayStart {
+  int64_t pixel;
+  Eigen::Vector3f d;
+  float t, t_end;
+};
+
+// 16 rays at a time, one per lane (GCC vector types: AVX-512 registers here, narrower elsewhere).
+// The helpers below pass them by value; they are internal to this file and inlined, so the note
+// of a build without AVX-512 that such arguments' ABI differs between builds does not apply.
+#pragma GCC diagnostic ignored "-Wpsabi"
+constexpr int kLanes = 16;
+using VF = float __attribute__((vector_size(4 * kLanes)));
+using VI = int32_t __attribute__((vector_size(4 * kLanes)));
+
+inline VF gather(const float* base, const VI& index, const VI& mask) {
+#if defined(__AVX512F__)
+  const __mmask16 k =
+      _mm512_cmpneq_epi32_mask(reinterpret_cast<const __m512i&>(mask), _mm512_setzero_si512());
+  const __m512 r = _mm512_mask_i32gather_ps(_mm512_setzero_ps(), k,
+                                            reinterpret_cast<const __m512i&>(index), base, 4);
+  return reinterpret_cast<const VF&>(r);
+#else
+  VF r = {};
+  for (int q = 0; q < kLanes; ++q)
+    if (mask[q]) r[q] = base[index[q]];
+  return r;
+#endif
+}
+
+inline VF vmin(const VF& a, const VF& b) { return a < b ? a : b; }
+inline VF vmax(const VF& a, const VF& b) { return a > b ? a : b; }
+inline VI vmin(const VI& a, const VI& b) { return a < b ? a : b; }
+inline VI vmax(const VI& a, const VI& b) { return a > b ? a : b; }
+
+// The rays of kLanes lanes in flight.
+struct Lanes {
+  VF d[3] = {}, inv_d[3] = {}, t = {}, t_end = {}, tau = {};
+  VI active = {};
+  int64_t pixel[kLanes] = {};
+};
+
+// One step of every active lane of `r`: over a block whose largest density is below
+// grid.skip_below at once, adding that bound to the optical depth (never less than the truth),
+// else half a voxel through the trilinearly interpolated density. A ray that reaches the
+// target optical depth writes its distance (m) to out[pixel]; one that leaves the grid ends.
+inline void stepLanes(const MarchGrid& grid, const Eigen::Vector3f& o, Lanes& r, float* out) {
+  const float inf = std::numeric_limits<float>::infinity();
+  const VF hi[3] = {VF{} + float(grid.n.x() - 1), VF{} + float(grid.n.y() - 1),
+                    VF{} + float(grid.n.z() - 1)};
+  const VI nb_last[3] = {VI{} + (grid.nb.x() - 1), VI{} + (grid.nb.y() - 1),
+                         VI{} + (grid.nb.z() - 1)};
+  const VI cell_last[3] = {VI{} + (grid.n.x() - 2), VI{} + (grid.n.y() - 2),
+                           VI{} + (grid.n.z() - 2)};
+  const int32_t sy = grid.n.z(), sx = grid.n.y() * grid.n.z();
+  const int32_t corner[8] = {0, 1, sy, sy + 1, sx, sx + 1, sx + sy, sx + sy + 1};
+  const float block = float(kBlock), voxel = grid.voxel;
+  const VF t = r.t, t_end = r.t_end, tau = r.tau;
+
+  VI bc[3];
+  for (int a = 0; a < 3; ++a) {
+    const VF p = o[a] + t * r.d[a];
+    bc[a] = vmin(vmax(__builtin_convertvector(p / block, VI), VI{}), nb_last[a]);
+  }
+  const VI bindex = (bc[0] * grid.nb.y() + bc[1]) * grid.nb.z() + bc[2];
+  const VF bmax = gather(grid.block_max, bindex, r.active);
+  const VI skip = r.active & (bmax < grid.skip_below);
+  const VI fine = r.active & ~skip;
+
+  // Skipping: to where the ray leaves the block (the slab test against it).
+  VF b1 = VF{} + inf;
+  for (int a = 0; a < 3; ++a) {
+    const VF blo = __builtin_convertvector(bc[a] * kBlock, VF);
+    const VF ta = (blo - o[a]) * r.inv_d[a], tb = (blo + block - o[a]) * r.inv_d[a];
+    const VI valid = (ta == ta) & (tb == tb);  // not NaN (parallel and on the boundary)
+    b1 = valid ? vmin(b1, ta > tb ? ta : tb) : b1;
+  }
+  const VF len = vmax(vmin(b1, t_end) - t, VF{} + 1e-3f);
+
+  // A half-voxel step: the density at its middle.
+  VI i[3];
+  VF f[3];
+  const VF tm = vmin(t + 0.5f * grid.step, t_end);
+  for (int a = 0; a < 3; ++a) {
+    const VF q = vmin(vmax(o[a] + tm * r.d[a], VF{}), hi[a]);
+    i[a] = vmin(__builtin_convertvector(q, VI), cell_last[a]);
+    f[a] = q - __builtin_convertvector(i[a], VF);
+  }
+  const VI cell = i[0] * sx + i[1] * sy + i[2];
+  VF c[8];
+  for (int k = 0; k < 8; ++k) c[k] = gather(grid.density, cell + corner[k], fine);
+  const VF c00 = c[0] + f[2] * (c[1] - c[0]), c01 = c[2] + f[2] * (c[3] - c[2]);
+  const VF c10 = c[4] + f[2] * (c[5] - c[4]), c11 = c[6] + f[2] * (c[7] - c[6]);
+  const VF c0 = c00 + f[1] * (c01 - c00), c1 = c10 + f[1] * (c11 - c10);
+  const VF sigma = vmax(c0 + f[0] * (c1 - c0), VF{});
+  const VF h = vmin(VF{} + grid.step, t_end - t);
+
+  const VF density = skip ? bmax : sigma;
+  const VF advance = skip ? len : h;
+  const VF add = density * advance * voxel;
+  const VI reached = r.active & (tau + add >= grid.target);
+  const VF hit = t + (grid.target - tau) / (density * voxel);
+  for (int q = 0; q < kLanes; ++q)
+    if (reached[q]) out[r.pixel[q]] = hit[q] * voxel;
+  VI active = r.active & ~reached;
+  r.tau = active ? tau + add : tau;
+  r.t = active ? t + advance : t;
+  r.active = active & (r.t < t_end);
+}
+
+// Marches the rays that nextRay(RayStart*) hands out (false: none left) from o, to where their
+// optical depth reaches grid.target, and writes that distance (m; out stays as it is where a
+// ray leaves the grid first) to out[pixel]. kGroups groups of lanes step in turn, so that one
+// group's gathers wait while another computes; a lane takes the next ray as soon as its own ends.
+template <typename NextRay>
+void marchRays(const MarchGrid& grid, const Eigen::Vector3f& o, NextRay&& nextRay, float* out) {
+  constexpr int kGroups = 2;
+  Lanes lanes[kGroups];
+  bool more = true;
+  for (;;) {
+    bool any = false;
+    for (Lanes& r : lanes) {
+      for (int q = 0; q < kLanes && more; ++q) {
+        if (r.active[q]) continue;
+        RayStart s;
+        if (!(more = nextRay(&s))) break;
+        for (int a = 0; a < 3; ++a) {
+          r.d[a][q] = s.d[a];
+          r.inv_d[a][q] = 1.f / s.d[a];
+        }
+        r.t[q] = s.t;
+        r.t_end[q] = s.t_end;
+        r.tau[q] = 0;
+        r.pixel[q] = s.pixel;
+        r.active[q] = -1;
+      }
+      for (int q = 0; q < kLanes; ++q) any = any || r.active[q];
+    }
+    if (!any) return;
+    for (Lanes& r : lanes) stepLanes(grid, o, r, out);
+  }
+}
 
 }  // namespace
 
@@ -71,7 +227,11 @@ DepthMaps renderDepthMaps(const DenseGrid& density, const CameraIntrinsics& came
   const float step = 0.5f;                                   // index units: half a voxel
   const float target = -std::log(float(transmittance));      // optical depth of the surface
   const float skip_below = 0.01f / (kBlock * 1.8f * voxel);  // 1/m: < 0.01 per block
+  if (double(n.prod()) >= 2147483648.0)
+    throw std::invalid_argument("density grid: at most 2^31 voxels for depth maps, got " +
+                                std::to_string(double(n.prod())));
   const Eigen::Vector3f lo = Eigen::Vector3f::Zero(), hi = (n.array() - 1).cast<float>();
+  const MarchGrid grid{v, block_max.data(), n, nb, voxel, step, target, skip_below};
   Progress progress("depth maps", int64_t(poses.size()), "views");
   tbb::parallel_for(size_t(0), poses.size(), [&](size_t view) {
     std::vector<float>& out = maps.range_m[view];
@@ -81,47 +241,22 @@ DepthMaps renderDepthMaps(const DenseGrid& density, const CameraIntrinsics& came
     // parameter stays a distance in index units (voxels).
     const Eigen::Vector3f o =
         ((poses[view].translation() - g.origin_m) / double(voxel)).cast<float>();
-    for (int b = 0; b < maps.height; ++b)
-      for (int a = 0; a < maps.width; ++a) {
-        const Eigen::Vector3f d =
+    const int64_t pixels = int64_t(maps.width) * maps.height;
+    int64_t next = 0;
+    // The next pixel whose ray crosses the grid, with its direction and extent there.
+    auto nextRay = [&](RayStart* r) {
+      for (; next < pixels; ++next) {
+        const int a = int(next % maps.width), b = int(next / maps.width);
+        r->d =
             (R * Eigen::Vector3f(float((a - maps.cx) / maps.fx), float((b - maps.cy) / maps.fy), 1))
                 .normalized();
-        const Eigen::Vector3f inv_d = d.cwiseInverse();
-        float t, t_end;
-        if (!slab(o, inv_d, lo, hi, &t, &t_end)) continue;
-        float tau = 0;
-        float hit = std::numeric_limits<float>::infinity();
-        while (t < t_end) {
-          const Eigen::Vector3f p = o + t * d;
-          const Eigen::Vector3i bc =
-              (p / float(kBlock)).cast<int>().cwiseMax(0).cwiseMin(nb - Eigen::Vector3i::Ones());
-          const float bmax = block_max[(size_t(bc.x()) * nb.y() + bc.y()) * nb.z() + bc.z()];
-          if (bmax < skip_below) {
-            float b0, b1;
-            const Eigen::Vector3f blo = (bc * kBlock).cast<float>();
-            slab(o, inv_d, blo, blo + Eigen::Vector3f::Constant(float(kBlock)), &b0, &b1);
-            const float len = std::max(std::min(b1, t_end) - t, 1e-3f);
-            if (tau + bmax * len * voxel >= target) {
-              hit = t + (target - tau) / (bmax * voxel);
-              break;
-            }
-            tau += bmax * len * voxel;
-            t += len;
-            continue;
-          }
-          const float tm = std::min(t + 0.5f * step, t_end);
-          const Eigen::Vector3f q = (o + tm * d).cwiseMax(lo).cwiseMin(hi);
-          const float sigma = std::max(0.f, trilinearAtIndex(v, n, q.x(), q.y(), q.z()));
-          const float h = std::min(step, t_end - t);
-          if (tau + sigma * h * voxel >= target) {
-            hit = t + (target - tau) / (sigma * voxel);
-            break;
-          }
-          tau += sigma * h * voxel;
-          t += h;
-        }
-        out[size_t(b) * maps.width + a] = hit * voxel;
+        if (!slab(o, r->d.cwiseInverse(), lo, hi, &r->t, &r->t_end)) continue;
+        r->pixel = next++;
+        return true;
       }
+      return false;
+    };
+    marchRays(grid, o, nextRay, out.data());
     progress.advance();
   });
   progress.finish();
