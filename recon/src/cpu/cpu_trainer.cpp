@@ -73,7 +73,6 @@ CpuTrainer::CpuTrainer(const TrainerConfig& config, TrainingData data, const Sce
   active_levels_ = encoding_.levels();
   for (int64_t b = 0; b < kOccupancyLanes; ++b)
     occ_ws_.push_back(density_mlp_.makeWorkspace(kBlock, /*for_backward=*/false));
-  occ_enc_.assign(kOccupancyLanes, MatrixXf::Zero(encoding_.outputDims(), kBlock));
   occ_out_.assign(kOccupancyLanes, MatrixXf::Zero(density_mlp_.outputs(), kBlock));
 
   const int64_t samples = config.samples_per_batch;
@@ -88,14 +87,26 @@ CpuTrainer::CpuTrainer(const TrainerConfig& config, TrainingData data, const Sce
 
 void CpuTrainer::updateOccupancy(bool full) {
   // Lane k evaluates blocks k, k + lanes, ... with its own scratch.
+  // In chunks of the batch's size, each encoded level by level over the cores into the batch's
+  // (not yet used) encoding buffer, so that one level's table stays in cache, then the density
+  // MLP block by block: the same values as densityBlock() on each block.
   occupancy_.update(full, iteration_, [&](const float* unit, int64_t m, float* sigma) {
-    const int64_t blocks = (m + kBlock - 1) / kBlock;
-    parallelFor(kOccupancyLanes, [&](int64_t lane) {
-      for (int64_t b = lane; b < blocks; b += kOccupancyLanes) {
-        const int64_t s0 = b * kBlock, n = std::min<int64_t>(kBlock, m - s0);
-        densityBlock(&unit[3 * s0], n, &sigma[s0], occ_ws_[lane], occ_enc_[lane], occ_out_[lane]);
-      }
-    });
+    MatrixXf& enc = batch_.enc;
+    const int64_t chunk = enc.cols() / kBlock * kBlock;
+    for (int64_t c0 = 0; c0 < m; c0 += chunk) {
+      const int64_t cm = std::min(chunk, m - c0);
+      parallelFor(encoding_.levels(),
+                  [&](int64_t l) { encodeLevel(int(l), &unit[3 * c0], cm, enc.data()); });
+      const int64_t blocks = (cm + kBlock - 1) / kBlock;
+      parallelFor(kOccupancyLanes, [&](int64_t lane) {
+        for (int64_t b = lane; b < blocks; b += kOccupancyLanes) {
+          const int64_t s0 = b * kBlock, n = std::min<int64_t>(kBlock, cm - s0);
+          MatrixXf& out = occ_out_[lane];
+          density_mlp_.forward(enc.middleCols(s0, n), out, int(n), occ_ws_[lane]);
+          for (int64_t s = 0; s < n; ++s) sigma[c0 + s0 + s] = truncExp(out(0, s));
+        }
+      });
+    }
   });
   stats_.occupied_share = occupancy_.occupiedShare();
 }

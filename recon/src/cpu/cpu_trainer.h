@@ -96,7 +96,7 @@ class CpuTrainer final : public RadianceFieldTrainer {
   OccupancyGrid occupancy_;
   // Scratch of the occupancy grid's density evaluations, one set per lane.
   std::vector<Mlp::Workspace> occ_ws_;
-  std::vector<MatrixXf> occ_enc_, occ_out_;
+  std::vector<MatrixXf> occ_out_;
 
   // Levels of the hash encoding in use: training starts with the coarse ones and adds the finer
   // ones one by one (coarse to fine), so that the fine levels cannot memorise each view's pixels
