@@ -55,8 +55,9 @@ class CpuTrainer final : public RadianceFieldTrainer {
   void encodeLevel(int level, const float* unit, int64_t n, float* out) const;
   void forwardDensity(RayBatch& b, int64_t samples) const;
   void densityMlp(RayBatch& b, int64_t samples) const;
-  /// Keeps each ray's samples up to where its transmittance falls below the stop (all of them
-  /// with keep_all) and gathers what the colour MLP and backward need into compacted order.
+  /// Keeps each ray's samples up to where its transmittance falls below the stop and gathers
+  /// what the colour MLP and backward need into compacted order; with keep_all (rendering)
+  /// every sample, and only what the colour MLP needs.
   void compact(RayBatch& b, int64_t rays, bool keep_all = false) const;
   void forwardColor(RayBatch& b, int64_t compacted) const;
   void composite(RayBatch& b, int64_t rays) const;

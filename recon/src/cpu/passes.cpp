@@ -103,9 +103,10 @@ void CpuTrainer::compact(RayBatch& b, int64_t rays, bool keep_all) const {
       64);
   b.kept_offset[0] = 0;
   for (int64_t r = 0; r < rays; ++r) b.kept_offset[r + 1] = b.kept_offset[r] + b.kept[r];
-  // The kept samples' encodings, the density MLP's activations and outputs (so that it need not
-  // run again for backward) and the colour MLP's inputs, in compacted order.
-  const int geo = density_mlp_.outputs(), layers = density_mlp_.hiddenLayers();
+  // The colour MLP's inputs in compacted order, and for backward (not with keep_all, which
+  // renders) the kept samples' encodings and the density MLP's activations, so that it need not
+  // run again.
+  const int geo = density_mlp_.outputs(), layers = keep_all ? 0 : density_mlp_.hiddenLayers();
   parallelFor(
       rays,
       [&](int64_t r) {
@@ -113,8 +114,10 @@ void CpuTrainer::compact(RayBatch& b, int64_t rays, bool keep_all) const {
         for (int64_t i = 0; i < b.kept[r]; ++i) {
           const int64_t s = b.offset[r] + i, j = b.kept_offset[r] + i;
           b.src[j] = s;
-          b.enc_c.col(j) = b.enc.col(s);
-          for (int a = 0; a < 3; ++a) b.unit_c[3 * j + a] = b.unit[3 * s + a];
+          if (!keep_all) {
+            b.enc_c.col(j) = b.enc.col(s);
+            for (int a = 0; a < 3; ++a) b.unit_c[3 * j + a] = b.unit[3 * s + a];
+          }
           for (int l = 0; l < layers; ++l)
             b.dws[j / kBlock].hidden[l].col(j % kBlock) =
                 b.mws[s / kBlock].hidden[l].col(s % kBlock);
