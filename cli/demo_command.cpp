@@ -23,6 +23,7 @@
 #include "ngpmpc/common/child_process.h"
 #include "ngpmpc/common/esdf_vdb.h"
 #include "ngpmpc/common/progress.h"
+#include "ngpmpc/recon/trainer.h"
 #include "ngpmpc/sim/control_eval.h"
 #include "ngpmpc/sim/ground_truth.h"
 #include "ngpmpc/sim/metrics.h"
@@ -136,7 +137,7 @@ Runner addDemoCommand(CLI::App& app) {
     std::string out = "out/demo";
     int views = 0;  // all the planner keeps
     std::string size = "640x480";
-    int iterations = 2000;
+    int iterations = recon::TrainerConfig{}.iterations;  // reconstruct's default
     int samples_per_batch = 0;
     int goals = 3;
     int pairs = 20;
@@ -299,7 +300,7 @@ Runner addDemoCommand(CLI::App& app) {
       co.pairs = a->pairs;
       co.seed = a->seed;
       co.mppi.particles = a->particles;
-      Progress p("reaches", a->pairs, "runs");
+      Progress p("reaches", 2 * a->pairs, "runs");  // on the map, then on the ground truth
       control = sim::evaluateControl(truth, panda, map, &reference, co, &p);
       p.finish();
       std::ofstream(out / "control_metrics.json") << control.toJson().dump(2) << "\n";
