@@ -69,6 +69,44 @@ inline VF gather(const float* base, const VI& index, const VI& mask) {
 #endif
 }
 
+// base[index] and base[index + 1] of each lane where `mask` is set (0 elsewhere): each pair as
+// one 8-byte element, half as many elements to gather as two gathers of single floats.
+inline void gatherPair(const float* base, const VI& index, const VI& mask, VF* first, VF* second) {
+#if defined(__AVX512F__)
+  const __mmask16 k =
+      _mm512_cmpneq_epi32_mask(reinterpret_cast<const __m512i&>(mask), _mm512_setzero_si512());
+  const __m512i idx = reinterpret_cast<const __m512i&>(index);
+  const __m512 lo = _mm512_castpd_ps(_mm512_mask_i32gather_pd(
+      _mm512_setzero_pd(), __mmask8(k), _mm512_castsi512_si256(idx), base, 4));
+  const __m512 hi = _mm512_castpd_ps(_mm512_mask_i32gather_pd(
+      _mm512_setzero_pd(), __mmask8(k >> 8), _mm512_extracti64x4_epi64(idx, 1), base, 4));
+  const __m512i even = _mm512_set_epi32(30, 28, 26, 24, 22, 20, 18, 16, 14, 12, 10, 8, 6, 4, 2, 0);
+  const __m512i odd = _mm512_add_epi32(even, _mm512_set1_epi32(1));
+  const __m512 a = _mm512_permutex2var_ps(lo, even, hi), b = _mm512_permutex2var_ps(lo, odd, hi);
+  *first = reinterpret_cast<const VF&>(a);
+  *second = reinterpret_cast<const VF&>(b);
+#else
+  *first = VF{};
+  *second = VF{};
+  for (int q = 0; q < kLanes; ++q)
+    if (mask[q]) {
+      (*first)[q] = base[index[q]];
+      (*second)[q] = base[index[q] + 1];
+    }
+#endif
+}
+
+// Bit q set where lane q of `mask` is set.
+inline uint32_t laneBits(const VI& mask) {
+#if defined(__AVX512F__)
+  return _mm512_cmpneq_epi32_mask(reinterpret_cast<const __m512i&>(mask), _mm512_setzero_si512());
+#else
+  uint32_t bits = 0;
+  for (int q = 0; q < kLanes; ++q) bits |= uint32_t(mask[q] != 0) << q;
+  return bits;
+#endif
+}
+
 inline VF vmin(const VF& a, const VF& b) { return a < b ? a : b; }
 inline VF vmax(const VF& a, const VF& b) { return a > b ? a : b; }
 inline VI vmin(const VI& a, const VI& b) { return a < b ? a : b; }
@@ -129,7 +167,7 @@ inline void stepLanes(const MarchGrid& grid, const Eigen::Vector3f& o, Lanes& r,
   }
   const VI cell = i[0] * sx + i[1] * sy + i[2];
   VF c[8];
-  for (int k = 0; k < 8; ++k) c[k] = gather(grid.density, cell + corner[k], fine);
+  for (int k = 0; k < 8; k += 2) gatherPair(grid.density, cell + corner[k], fine, &c[k], &c[k + 1]);
   const VF c00 = c[0] + f[2] * (c[1] - c[0]), c01 = c[2] + f[2] * (c[3] - c[2]);
   const VF c10 = c[4] + f[2] * (c[5] - c[4]), c11 = c[6] + f[2] * (c[7] - c[6]);
   const VF c0 = c00 + f[1] * (c01 - c00), c1 = c10 + f[1] * (c11 - c10);
@@ -141,8 +179,10 @@ inline void stepLanes(const MarchGrid& grid, const Eigen::Vector3f& o, Lanes& r,
   const VF add = density * advance * voxel;
   const VI reached = r.active & (tau + add >= grid.target);
   const VF hit = t + (grid.target - tau) / (density * voxel);
-  for (int q = 0; q < kLanes; ++q)
-    if (reached[q]) out[r.pixel[q]] = hit[q] * voxel;
+  for (uint32_t bits = laneBits(reached); bits; bits &= bits - 1) {
+    const int q = __builtin_ctz(bits);
+    out[r.pixel[q]] = hit[q] * voxel;
+  }
   VI active = r.active & ~reached;
   r.tau = active ? tau + add : tau;
   r.t = active ? t + advance : t;
@@ -161,8 +201,9 @@ void marchRays(const MarchGrid& grid, const Eigen::Vector3f& o, NextRay&& nextRa
   for (;;) {
     bool any = false;
     for (Lanes& r : lanes) {
-      for (int q = 0; q < kLanes && more; ++q) {
-        if (r.active[q]) continue;
+      uint32_t idle = more ? ~laneBits(r.active) & ((1u << kLanes) - 1) : 0;
+      for (; idle && more; idle &= idle - 1) {
+        const int q = __builtin_ctz(idle);
         RayStart s;
         if (!(more = nextRay(&s))) break;
         for (int a = 0; a < 3; ++a) {
@@ -175,7 +216,7 @@ void marchRays(const MarchGrid& grid, const Eigen::Vector3f& o, NextRay&& nextRa
         r.pixel[q] = s.pixel;
         r.active[q] = -1;
       }
-      for (int q = 0; q < kLanes; ++q) any = any || r.active[q];
+      any = any || laneBits(r.active) != 0;
     }
     if (!any) return;
     for (Lanes& r : lanes) stepLanes(grid, o, r, out);
