@@ -246,7 +246,7 @@ void encodeLevel(const LevelGrid& lv, const float* table, int features, int dims
 template <int kF>
 void encodeLevelBackward(const LevelGrid& lv, const float* table, float* grad_level, int features,
                          const float* xyz, int64_t n, const float* d_out, int64_t stride,
-                         uint64_t* touched_bits, float* d_xyz) {
+                         uint64_t* touched_bits, float* d_xyz, const uint8_t* xyz_wanted) {
   const int F = kF > 0 ? kF : features;
   auto prepare = [&](int64_t s0, int m, CornerGroup& g) {
     if (d_xyz)
@@ -254,16 +254,18 @@ void encodeLevelBackward(const LevelGrid& lv, const float* table, float* grad_le
     else
       corners<false>(lv, xyz + 3 * s0, m, g);
     for (int q = 0; q < m; ++q) {
+      const bool table_read = d_xyz && (!xyz_wanted || xyz_wanted[s0 + q]);
       for (int c = 0; c < 8; ++c) {
         const size_t row = size_t(g.index[c][q]) * F;
         __builtin_prefetch(grad_level + row, 1);
-        if (d_xyz) __builtin_prefetch(table + row);
+        if (table_read) __builtin_prefetch(table + row);
       }
     }
   };
   pipelinedGroups(n, prepare, [&](int64_t s0, int m, const CornerGroup& g) {
     for (int q = 0; q < m; ++q) {
       const int64_t s = s0 + q;
+      const bool position = d_xyz && (!xyz_wanted || xyz_wanted[s]);
       const float* go = d_out + s * stride;
       float gof[8];
       for (int f = 0; f < F; ++f) gof[f] = go[f];
@@ -274,7 +276,7 @@ void encodeLevelBackward(const LevelGrid& lv, const float* table, float* grad_le
         touched_bits[index >> 6] |= uint64_t(1) << (index & 63);
         const float w = g.weight[c][q];
         for (int f = 0; f < F; ++f) ge[f] += w * gof[f];
-        if (d_xyz) {
+        if (position) {
           const float* e = table + size_t(index) * F;
           float dot = 0;
           for (int f = 0; f < F; ++f) dot += gof[f] * e[f];
@@ -321,14 +323,14 @@ void HashEncoding::forwardLevel(int level, const float* xyz, int64_t n, float* o
 }
 
 void HashEncoding::backwardLevel(int level, const float* xyz, int64_t n, const float* d_out,
-                                 int64_t stride, float* grad, uint64_t* touched_bits,
-                                 float* d_xyz) const {
+                                 int64_t stride, float* grad, uint64_t* touched_bits, float* d_xyz,
+                                 const uint8_t* xyz_wanted) const {
   const LevelGrid lv{float(resolution_[level]), uint32_t(resolution_[level]) + 2,
                      bool(dense_[level]), uint64_t(size_[level])};
   const int64_t off = offset_[level] * features_;
   byFeatures(features_, [&]<int kF>() {
     encodeLevelBackward<kF>(lv, params_.data() + off, grad + off, features_, xyz, n, d_out, stride,
-                            touched_bits, d_xyz);
+                            touched_bits, d_xyz, xyz_wanted);
   });
 }
 

@@ -73,6 +73,21 @@ TEST_P(HashEncodingGradients, MatchFiniteDifferences) {
     e.backwardLevel(l, xyz.data(), n, weight.data() + l * e.features(), e.outputDims(), grad.data(),
                     bits.data(), d_xyz.data());
     for (int i = 0; i < 3 * n; ++i) d_xyz_total[i] += d_xyz[i];
+    // Asked for the position gradient of every third point only: those are the same, the
+    // others 0, and the table's gradient is the same.
+    {
+      std::vector<uint8_t> wanted(n);
+      for (int i = 0; i < n; ++i) wanted[i] = i % 3 == 0;
+      std::vector<float> grad_some(e.parameters().size(), 0.f), d_xyz_some(3 * n, 1.f);
+      std::vector<uint64_t> bits_some(bits.size(), 0);
+      e.backwardLevel(l, xyz.data(), n, weight.data() + l * e.features(), e.outputDims(),
+                      grad_some.data(), bits_some.data(), d_xyz_some.data(), wanted.data());
+      for (int i = 0; i < 3 * n; ++i)
+        ASSERT_EQ(d_xyz_some[i], wanted[i / 3] ? d_xyz[i] : 0.f) << "level " << l << ", " << i;
+      for (int64_t k = e.levelOffset(l) * e.features();
+           k < (e.levelOffset(l) + e.levelSize(l)) * e.features(); ++k)
+        ASSERT_EQ(grad_some[size_t(k)], grad[size_t(k)]) << k;
+    }
     // The marked entries are those with a gradient (40 samples: two whole groups of corners and
     // a part one), and no bit past the level's end is set.
     int64_t marked = 0;

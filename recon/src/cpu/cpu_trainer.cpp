@@ -228,16 +228,23 @@ void CpuTrainer::applyUpdates(int64_t rays, int64_t compacted, double lr) {
   AdamConfig adam;
   adam.learning_rate = lr;
   std::atomic<int64_t> updated{0};
+  // The poses' gradient takes only the samples in the foreground cube (below): the others need
+  // no position gradient, whose table reads are most of the backward's cost.
+  if (poses)
+    parallelFor(
+        compacted,
+        [&](int64_t j) { b.in_foreground[j] = OccupancyGrid::inForeground(&b.unit_c[3 * j]); },
+        4096);
   // Each level's backward and then its Adam step in one task: the level's gradients are all in
   // once its own backward is done (levels share nothing), and the step then finds them, and the
   // parameters the position gradient read, still in cache.
   parallelFor(levels, [&](int64_t l) {
     if (l < active_levels_) {  // else not yet trained (coarse to fine)
       const int F = encoding_.features();
-      encoding_.backwardLevel(int(l), b.unit_c.data(), compacted,
-                              &b.d_enc_levels[size_t(l) * compacted * F], F, hash_grad_.data(),
-                              touched_bits_[l].data(),
-                              poses ? &b.d_xyz[size_t(l) * 3 * compacted] : nullptr);
+      encoding_.backwardLevel(
+          int(l), b.unit_c.data(), compacted, &b.d_enc_levels[size_t(l) * compacted * F], F,
+          hash_grad_.data(), touched_bits_[l].data(),
+          poses ? &b.d_xyz[size_t(l) * 3 * compacted] : nullptr, b.in_foreground.data());
     }
     updated += hash_adam_.update(encoding_.parameters().data(), hash_grad_.data(),
                                  touched_bits_[l].data(), encoding_.levelSize(int(l)),
@@ -279,7 +286,7 @@ void CpuTrainer::applyUpdates(int64_t rays, int64_t compacted, double lr) {
       [&](int64_t r) {
         Eigen::Vector3f go = Eigen::Vector3f::Zero(), gd = Eigen::Vector3f::Zero();
         for (int64_t j = b.kept_offset[r]; j < b.kept_offset[r + 1]; ++j) {
-          if (!occupancy_.inForeground(&b.unit_c[3 * j])) continue;
+          if (!b.in_foreground[j]) continue;
           Eigen::Vector3f gx = Eigen::Vector3f::Zero();
           for (int l = 0; l < active_levels_; ++l)
             gx += Eigen::Map<const Eigen::Vector3f>(&b.d_xyz[(size_t(l) * compacted + j) * 3]);

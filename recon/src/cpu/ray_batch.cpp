@@ -43,7 +43,10 @@ void RayBatch::allocate(int64_t rays, int64_t samples, const Mlp& dmlp, const Ml
   d_enc_levels.assign(size_t(enc_dims) * samples, 0.f);
   unit_c.assign(3 * samples, 0);
   d_sigma.assign(samples, 0);
-  if (want_dxyz) d_xyz.assign(size_t(levels) * 3 * samples, 0);
+  if (want_dxyz) {
+    d_xyz.assign(size_t(levels) * 3 * samples, 0);
+    in_foreground.assign(samples, 0);
+  }
   const int64_t blocks = (samples + kBlock - 1) / kBlock;
   mws.clear();
   dws.clear();

@@ -31,6 +31,7 @@ struct RayBatch {
   std::vector<float> unit_c, d_sigma;
   std::vector<float> d_enc_levels;       // levels x F x compacted: d_enc, one level per block
   std::vector<float> d_xyz;              // levels x 3 x compacted
+  std::vector<uint8_t> in_foreground;    // per compacted sample: the poses' gradient needs it
   std::vector<Mlp::Workspace> mws;       // density MLP over the marched samples
   std::vector<Mlp::Workspace> dws, cws;  // density and colour MLPs over the compacted samples
   // Marched samples of one chunk of kMarchChunk rays, in ray order, before they are copied into

@@ -61,9 +61,11 @@ class HashEncoding {
   /// point i at d_out + i * stride (the level's rows of an outputDims() x n matrix with stride
   /// outputDims(), or one level's own F x n block with stride F). Sets the bit of every entry it
   /// touches in `touched_bits` (one bit per entry of the level). With `d_xyz` not null it also
-  /// writes this level's d(loss)/d(xyz) (3 x n, overwritten).
+  /// writes this level's d(loss)/d(xyz) (3 x n, overwritten), for the points whose entry of
+  /// `xyz_wanted` is non-zero (every point when it is null; the others get 0).
   void backwardLevel(int level, const float* xyz, int64_t n, const float* d_out, int64_t stride,
-                     float* grad, uint64_t* touched_bits, float* d_xyz) const;
+                     float* grad, uint64_t* touched_bits, float* d_xyz,
+                     const uint8_t* xyz_wanted = nullptr) const;
 
   /// All levels of n points, serially (used for dense density queries, one call per thread).
   void forward(const float* xyz, int64_t n, float* out) const;
