@@ -86,10 +86,10 @@ CpuTrainer::CpuTrainer(const TrainerConfig& config, TrainingData data, const Sce
 // --- occupancy grid --------------------------------------------------------------------------
 
 void CpuTrainer::updateOccupancy(bool full) {
-  // Lane k evaluates blocks k, k + lanes, ... with its own scratch.
   // In chunks of the batch's size, each encoded level by level over the cores into the batch's
   // (not yet used) encoding buffer, so that one level's table stays in cache, then the density
-  // MLP block by block: the same values as densityBlock() on each block.
+  // MLP block by block (lane k takes blocks k, k + lanes, ... with its own scratch): the same
+  // values as densityBlock() on each block.
   occupancy_.update(full, iteration_, [&](const float* unit, int64_t m, float* sigma) {
     MatrixXf& enc = batch_.enc;
     const int64_t chunk = enc.cols() / kBlock * kBlock;
@@ -101,9 +101,8 @@ void CpuTrainer::updateOccupancy(bool full) {
       parallelFor(kOccupancyLanes, [&](int64_t lane) {
         for (int64_t b = lane; b < blocks; b += kOccupancyLanes) {
           const int64_t s0 = b * kBlock, n = std::min<int64_t>(kBlock, cm - s0);
-          MatrixXf& out = occ_out_[lane];
-          density_mlp_.forward(enc.middleCols(s0, n), out, int(n), occ_ws_[lane]);
-          for (int64_t s = 0; s < n; ++s) sigma[c0 + s0 + s] = truncExp(out(0, s));
+          densityOfEncoded(enc.middleCols(s0, n), n, &sigma[c0 + s0], occ_ws_[lane],
+                           occ_out_[lane]);
         }
       });
     }

@@ -63,6 +63,9 @@ class CpuTrainer final : public RadianceFieldTrainer {
   void composite(RayBatch& b, int64_t rays) const;
   void densityBlock(const float* unit, int64_t n, float* sigma, Mlp::Workspace& ws, MatrixXf& enc,
                     MatrixXf& out) const;
+  /// The density of n (<= kBlock) points from their encodings (columns of `enc`).
+  void densityOfEncoded(const Eigen::Ref<const MatrixXf>& enc, int64_t n, float* sigma,
+                        Mlp::Workspace& ws, MatrixXf& out) const;
 
   void makeRays(int64_t rays);
   double backward(int64_t rays, int64_t compacted);

@@ -155,6 +155,11 @@ void CpuTrainer::composite(RayBatch& b, int64_t rays) const {
 void CpuTrainer::densityBlock(const float* unit, int64_t n, float* sigma, Mlp::Workspace& ws,
                               MatrixXf& enc, MatrixXf& out) const {
   for (int l = 0; l < encoding_.levels(); ++l) encodeLevel(l, unit, n, enc.data());
+  densityOfEncoded(enc, n, sigma, ws, out);
+}
+
+void CpuTrainer::densityOfEncoded(const Eigen::Ref<const MatrixXf>& enc, int64_t n, float* sigma,
+                                  Mlp::Workspace& ws, MatrixXf& out) const {
   density_mlp_.forward(enc, out, int(n), ws);
   for (int64_t s = 0; s < n; ++s) sigma[s] = truncExp(out(0, s));
 }

@@ -1,5 +1,6 @@
 // Depth maps of a density grid from the training cameras (SurfaceSource::kDepth and floater
-// carving): a march through the trilinearly interpolated density with empty-space skipping.
+// carving): a march through the trilinearly interpolated density with empty-space skipping,
+// 16 rays to a vector (marchRays).
 #include <limits>
 #include <stdexcept>
 #include <string>
@@ -54,10 +55,20 @@ constexpr int kLanes = 16;
 using VF = float __attribute__((vector_size(4 * kLanes)));
 using VI = int32_t __attribute__((vector_size(4 * kLanes)));
 
+// Bit q set where lane q of `mask` is set.
+inline uint32_t laneBits(const VI& mask) {
+#if defined(__AVX512F__)
+  return _mm512_cmpneq_epi32_mask(reinterpret_cast<const __m512i&>(mask), _mm512_setzero_si512());
+#else
+  uint32_t bits = 0;
+  for (int q = 0; q < kLanes; ++q) bits |= uint32_t(mask[q] != 0) << q;
+  return bits;
+#endif
+}
+
 inline VF gather(const float* base, const VI& index, const VI& mask) {
 #if defined(__AVX512F__)
-  const __mmask16 k =
-      _mm512_cmpneq_epi32_mask(reinterpret_cast<const __m512i&>(mask), _mm512_setzero_si512());
+  const __mmask16 k = __mmask16(laneBits(mask));
   const __m512 r = _mm512_mask_i32gather_ps(_mm512_setzero_ps(), k,
                                             reinterpret_cast<const __m512i&>(index), base, 4);
   return reinterpret_cast<const VF&>(r);
@@ -73,8 +84,7 @@ inline VF gather(const float* base, const VI& index, const VI& mask) {
 // one 8-byte element, half as many elements to gather as two gathers of single floats.
 inline void gatherPair(const float* base, const VI& index, const VI& mask, VF* first, VF* second) {
 #if defined(__AVX512F__)
-  const __mmask16 k =
-      _mm512_cmpneq_epi32_mask(reinterpret_cast<const __m512i&>(mask), _mm512_setzero_si512());
+  const __mmask16 k = __mmask16(laneBits(mask));
   const __m512i idx = reinterpret_cast<const __m512i&>(index);
   const __m512 lo = _mm512_castpd_ps(_mm512_mask_i32gather_pd(
       _mm512_setzero_pd(), __mmask8(k), _mm512_castsi512_si256(idx), base, 4));
@@ -93,17 +103,6 @@ inline void gatherPair(const float* base, const VI& index, const VI& mask, VF* f
       (*first)[q] = base[index[q]];
       (*second)[q] = base[index[q] + 1];
     }
-#endif
-}
-
-// Bit q set where lane q of `mask` is set.
-inline uint32_t laneBits(const VI& mask) {
-#if defined(__AVX512F__)
-  return _mm512_cmpneq_epi32_mask(reinterpret_cast<const __m512i&>(mask), _mm512_setzero_si512());
-#else
-  uint32_t bits = 0;
-  for (int q = 0; q < kLanes; ++q) bits |= uint32_t(mask[q] != 0) << q;
-  return bits;
 #endif
 }
 
