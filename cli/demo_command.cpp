@@ -51,8 +51,9 @@ fs::path program(const char* name, const char* build_path) {
 // A started program; stopped (SIGTERM, then SIGKILL after 10 s) when destroyed.
 class Process {
  public:
-  Process(std::string label, const std::vector<std::string>& argv, const fs::path& log)
-      : label_(std::move(label)), log_(log), child_(argv, log.string(), 10.0, true) {}
+  Process(std::string label, const std::vector<std::string>& argv, const fs::path& log,
+          int niceness = 0)
+      : label_(std::move(label)), log_(log), child_(argv, log.string(), 10.0, true, niceness) {}
   /// Exit status once it has ended, -1 while it runs.
   int poll() { return child_.wait(0); }
   void stop(double grace_s) { child_.stop(grace_s); }
@@ -255,6 +256,23 @@ Runner addDemoCommand(CLI::App& app) {
         argv.push_back(goal);
       }
     }
+    // The Table II runs on the exact ESDF do not depend on the reconstruction: they run beside
+    // the robot, at the lowest CPU priority, on what the scan's controller leaves idle.
+    std::unique_ptr<Process> reference;
+    const fs::path reference_json = out / "control_reference.json";
+    if (a->pairs > 0) {
+      fs::remove(reference_json);
+      reference = std::make_unique<Process>(
+          "reference",
+          std::vector<std::string>{fs::read_symlink("/proc/self/exe").string(), "eval-control",
+                                   fs::absolute(a->scene).string(), (out / "gt_esdf.vdb").string(),
+                                   "--json", reference_json.string(), "--pairs",
+                                   std::to_string(a->pairs), "--seed", std::to_string(a->seed),
+                                   "--particles", std::to_string(a->particles)},
+          out / "logs" / "reference.log", /*niceness=*/19);
+      std::printf("  Table II's %d runs on the exact ESDF started beside the robot (nice 19)\n",
+                  a->pairs);
+    }
     const auto t_robot = Clock::now();
     {
       Process robot("robot", argv, out / "logs" / "robot.log");
@@ -295,14 +313,40 @@ Runner addDemoCommand(CLI::App& app) {
                   a->pairs);
       const model::RobotModel panda = model::RobotModel::panda();
       const robot::EsdfMap map(esdf);
-      const robot::EsdfMap reference(gt);
       sim::ControlEvalOptions co;
       co.pairs = a->pairs;
       co.seed = a->seed;
       co.mppi.particles = a->particles;
-      Progress p("reaches", 2 * a->pairs, "runs");  // on the map, then on the ground truth
-      control = sim::evaluateControl(truth, panda, map, &reference, co, &p);
+      co.mppi.seed = a->seed;  // as eval-control sets it for the runs on the exact ESDF
+      Progress p("reaches", a->pairs, "runs");
+      control = sim::evaluateControl(truth, panda, map, nullptr, co, &p);
       p.finish();
+      // The same pairs on the exact ESDF, from the run beside the robot.
+      if (reference->poll() < 0) std::printf("  waiting for the runs on the exact ESDF\n");
+      while (reference->poll() < 0) {
+        if (g_interrupted) throw std::runtime_error("interrupted: stopping every process");
+        std::this_thread::sleep_for(std::chrono::milliseconds(200));
+      }
+      if (reference->poll() != 0)
+        throw std::runtime_error("eval-control on the exact ESDF failed (status " +
+                                 std::to_string(reference->poll()) + "):\n" +
+                                 tail(reference->log(), 10));
+      const nlohmann::json ref =
+          readJsonFile(reference_json, "eval-control on the exact ESDF wrote no summary");
+      const nlohmann::json& ref_runs = ref.at("runs");
+      if (ref_runs.size() != control.runs.size())
+        throw std::runtime_error(reference_json.string() + ": " + std::to_string(ref_runs.size()) +
+                                 " runs, expected " + std::to_string(control.runs.size()));
+      for (size_t i = 0; i < ref_runs.size(); ++i) {
+        // The same pair, or the two protocols drew differently.
+        const Eigen::Vector3d start = control.runs[i].start.T_base_tcp.translation();
+        for (int k = 0; k < 3; ++k)
+          if (std::abs(ref_runs[i].at("start")[k].get<double>() - start[k]) > 1e-9)
+            throw std::runtime_error(reference_json.string() + ": run " + std::to_string(i) +
+                                     " starts elsewhere than the run on the reconstruction");
+        control.reference_success[i] = ref_runs[i].at("success").get<bool>();
+      }
+      control.summarize();
       std::ofstream(out / "control_metrics.json") << control.toJson().dump(2) << "\n";
       sim::plotPaths(truth, control, out / "pictures" / "paths.png");
     }

@@ -175,9 +175,9 @@ target_compile_definitions(scan_test PRIVATE
   NGPMPC_ROBOT="$<TARGET_FILE:ngpmpc-robot>")
 add_dependencies(scan_test ngpmpc-server ngpmpc-bridge ngpmpc-robot)
 if(NGPMPC_SANITIZE)
-  target_compile_definitions(scan_test PRIVATE NGPMPC_HIL_PARTICLES=100)
+  target_compile_definitions(scan_test PRIVATE NGPMPC_HIL_PARTICLES=100 NGPMPC_HIL_TIMING_CHECKS=0)
 else()
-  target_compile_definitions(scan_test PRIVATE NGPMPC_HIL_PARTICLES=500)
+  target_compile_definitions(scan_test PRIVATE NGPMPC_HIL_PARTICLES=500 NGPMPC_HIL_TIMING_CHECKS=1)
 endif()
 
 # The main job with small settings: processes started, summary printed, all stopped after.

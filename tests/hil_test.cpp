@@ -274,6 +274,28 @@ TEST_F(Hil, ReachOverTheBusEndsWhereTheInProcessSimulationEnds) {
   EXPECT_EQ(b["watchdog_trips"], 0);
 }
 
+TEST_F(Hil, ReachWithArrivalEndsOnceTheToolStaysAtTheGoal) {
+  startBridge();
+  startRobot({"--arrive-mm", "1", "--arrive-deg", "2"});
+  ASSERT_EQ(robot_->wait(60), 0) << robot_->log();
+  const nlohmann::json r = readJson(robotJson());
+  stopBridge();
+  std::printf("arrival: %s after %d of 500 steps, goal error %.3f cm\n",
+              r["arrived"].get<bool>() ? "arrived" : "not arrived", r["steps"].get<int>(),
+              r["goal_error_cm"].get<double>());
+  EXPECT_TRUE(r["completed"].get<bool>());
+  if (r["arrived"].get<bool>()) {
+    EXPECT_LT(r["steps"].get<int>(), 500);
+    // Within 1 mm when it ended; braking to rest moves it a fraction of that.
+    EXPECT_LE(r["goal_error_cm"].get<double>(), 0.15);
+  } else {
+    EXPECT_EQ(r["steps"].get<int>(), 500);
+  }
+  if (!kTimingChecks) return;  // an overrunning controller may not settle in time
+  EXPECT_TRUE(r["arrived"].get<bool>()) << r.dump();
+  EXPECT_EQ(maxPenetration(), 0.0);
+}
+
 TEST_F(Hil, ClientKilledDrivesRestWithinWatchdogPlusBrakingTime) {
   startBridge();
   startRobot();

@@ -48,7 +48,7 @@ TEST(WristScan, ServerKilledDuringTheScanResumesWithoutSendingFramesTwice) {
   ngpmpc::test::ChildProcess robot(
       {NGPMPC_ROBOT, "scan", "--server", target, "--can", bus, "--camera",
        std::string("sim:") + NGPMPC_SOURCE_DIR + "/sim/scenes/tabletop-1.json", "--views", "8",
-       "--size", "160x120", "--reach-steps", "100", "--particles",
+       "--size", "160x120", "--reach-steps", "200", "--particles",
        std::to_string(NGPMPC_HIL_PARTICLES), "--json", summary.string()},
       (kOut / "robot.log").string());
 
@@ -84,6 +84,25 @@ TEST(WristScan, ServerKilledDuringTheScanResumesWithoutSendingFramesTwice) {
   EXPECT_EQ(s["frames_sent_again"], 0) << "a frame was uploaded twice";
   EXPECT_GE(s["upload_retries"].get<int>(), 1) << "the kill was not noticed";
   EXPECT_NE(robot.log().find("retrying in"), std::string::npos);
+  // A move ends once the tool has stayed within --arrive-mm (2 mm) and --arrive-deg (5 degrees)
+  // of its view, else after all its --reach-steps (200); braking to rest moves it a fraction of
+  // a millimetre.
+  ASSERT_EQ(s["moves"].size(), 8u) << s.dump();
+  int arrived = 0;
+  for (const nlohmann::json& m : s["moves"]) {
+    if (m["arrived"].get<bool>()) {
+      ++arrived;
+      EXPECT_LT(m["steps"].get<int>(), 200) << m.dump();
+      EXPECT_LE(m["error_mm"].get<double>(), 2.5) << m.dump();
+      EXPECT_LE(m["error_deg"].get<double>(), 5.5) << m.dump();
+    } else {
+      EXPECT_EQ(m["steps"].get<int>(), 200) << m.dump();
+    }
+  }
+  // The sanitizer build's controller overruns its period and may not arrive in time.
+  if (NGPMPC_HIL_TIMING_CHECKS) {
+    EXPECT_GE(arrived, 4) << s.dump();
+  }
   // Every frame the server holds is one the robot captured, each once.
   client.waitUntilServing(10);
   const auto scan = client.getScan(s["scan_id"].get<std::string>());

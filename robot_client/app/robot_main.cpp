@@ -28,6 +28,7 @@ nlohmann::json toJson(const ngpmpc::robot::BusReachResult& r) {
   for (const auto& e : r.events) events.push_back({{"t_mono_ns", e.t_ns}, {"what", e.what}});
   std::vector<double> q(r.q_final.data(), r.q_final.data() + r.q_final.size());
   return {{"completed", r.completed},
+          {"arrived", r.arrived},
           {"stop_reason", r.stop_reason},
           {"q_final_rad", q},
           {"tcp_final_m", {r.tcp_final.x(), r.tcp_final.y(), r.tcp_final.z()}},
@@ -81,7 +82,19 @@ int main(int argc, char** argv) {
   reach->add_option("--job", job, "download the map of this job from --server instead of --esdf");
   reach->add_option("--goal", goal_text, "tool position x,y,z (m, base frame) and yaw (rad)")
       ->required();
-  reach->add_option("--steps", o.steps, "control steps while moving")->capture_default_str();
+  reach->add_option("--steps", o.steps, "control steps while moving, at most")
+      ->capture_default_str();
+  double arrive_mm = 0;
+  reach
+      ->add_option("--arrive-mm", arrive_mm,
+                   "end once the tool stays this close to the goal (0: all steps)")
+      ->check(CLI::Range(0.0, 100.0))
+      ->capture_default_str();
+  reach
+      ->add_option("--arrive-deg", o.arrive_deg,
+                   "... and its rotation within this angle (0: not checked)")
+      ->check(CLI::Range(0.0, 180.0))
+      ->capture_default_str();
   reach->add_option("--rate-hz", o.rate_hz, "control rate")->capture_default_str();
   reach->add_option("--stale-ms", o.stale_ms, "joint states older than this stop motion")
       ->capture_default_str();
@@ -168,6 +181,7 @@ int main(int argc, char** argv) {
     if (!map.valid())
       throw std::runtime_error("--esdf " + esdf + ": the map is empty or holds non-finite values");
     o.safe_z_m = std::isfinite(safe_z) ? safe_z : map.topZ() + 0.12;
+    o.arrive_m = arrive_mm / 1000;
     o.guidance = !no_guidance;
     o.auto_recover = !no_recover;
     const ngpmpc::model::RobotModel model = ngpmpc::model::RobotModel::panda();

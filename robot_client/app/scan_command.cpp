@@ -37,6 +37,9 @@ struct ScanArgs {
   double table_top = NAN;
   int views = 0;
   int reach_steps = 150;
+  double arrive_mm = 1000 * ScanSessionOptions{}.arrive_m;
+  double arrive_deg = ScanSessionOptions{}.arrive_deg;
+  bool no_joint_hints = false;
   int particles = MppiOptions{}.particles;
   uint64_t seed = 1;
   double retry_s = 300;
@@ -45,6 +48,7 @@ struct ScanArgs {
   std::string out = "out/run";
   std::vector<std::string> goals;
   int goal_steps = 500;
+  double goal_arrive_mm = 1, goal_arrive_deg = 2;
 };
 
 void addScanOptions(CLI::App* cmd, ScanArgs& a) {
@@ -66,6 +70,16 @@ void addScanOptions(CLI::App* cmd, ScanArgs& a) {
   cmd->add_option("--reach-steps", a.reach_steps, "control steps per move between views")
       ->check(CLI::Range(20, 5000))
       ->capture_default_str();
+  cmd->add_option("--arrive-mm", a.arrive_mm,
+                  "a move ends once the tool stays this close to its view (0: all reach steps)")
+      ->check(CLI::Range(0.0, 100.0))
+      ->capture_default_str();
+  cmd->add_option("--arrive-deg", a.arrive_deg,
+                  "... and its rotation within this angle of the view's (0: not checked)")
+      ->check(CLI::Range(0.0, 180.0))
+      ->capture_default_str();
+  cmd->add_flag("--no-joint-hints", a.no_joint_hints,
+                "move by the tool pose alone, not also towards an IK solution for the view");
   cmd->add_option("--particles", a.particles, "MPPI rollouts per step")
       ->check(CLI::Range(8, 100000))
       ->capture_default_str();
@@ -74,6 +88,16 @@ void addScanOptions(CLI::App* cmd, ScanArgs& a) {
   cmd->add_option("--seed", a.seed, "seed of the planner, controller and simulated camera")
       ->capture_default_str();
   cmd->add_option("--json", a.json, "write the summary here");
+}
+
+nlohmann::json movesJson(const std::vector<ScanSessionResult::Move>& moves) {
+  nlohmann::json out = nlohmann::json::array();
+  for (const ScanSessionResult::Move& m : moves)
+    out.push_back({{"steps", m.steps},
+                   {"arrived", m.arrived},
+                   {"error_mm", 1000 * m.error_m},
+                   {"error_deg", m.error_deg}});
+  return out;
 }
 
 Eigen::AlignedBox3d boxOf(const std::string& text) {
@@ -212,6 +236,9 @@ ScanOutcome scan(const ScanArgs& a, ReconstructionClient& client, const model::R
   ScanSessionOptions so;
   so.T_tcp_camera = po.T_tcp_camera;
   so.reach_steps = a.reach_steps;
+  so.arrive_m = a.arrive_mm / 1000;
+  so.arrive_deg = a.arrive_deg;
+  so.joint_hints = !a.no_joint_hints;
   so.mppi.particles = a.particles;
   so.upload_retry_s = a.retry_s;
   so.seed = a.seed;
@@ -235,6 +262,7 @@ ScanOutcome scan(const ScanArgs& a, ReconstructionClient& client, const model::R
                  {"frames_on_server", stored.frame_count()},
                  {"upload_retries", r.upload_retries},
                  {"max_view_error_mm", 1000 * r.max_goal_error_m},
+                 {"moves", movesJson(r.moves)},
                  {"seconds", r.seconds}};
   if (int(stored.frame_count()) != r.frames_captured)
     throw std::runtime_error("scan: " + std::to_string(r.frames_captured) + " frames captured, " +
@@ -257,7 +285,17 @@ std::function<int()> addScanCommands(CLI::App& app) {
   run_cmd->add_option("--out", a->out, "folder for the ESDF, mesh and summary")
       ->capture_default_str();
   run_cmd->add_option("--goal", a->goals, "x,y,z[,yaw] tool goal (repeat for several)");
-  run_cmd->add_option("--goal-steps", a->goal_steps, "control steps per goal")
+  run_cmd->add_option("--goal-steps", a->goal_steps, "control steps per goal, at most")
+      ->capture_default_str();
+  run_cmd
+      ->add_option("--goal-arrive-mm", a->goal_arrive_mm,
+                   "a reach ends once the tool stays this close to its goal (0: all steps)")
+      ->check(CLI::Range(0.0, 100.0))
+      ->capture_default_str();
+  run_cmd
+      ->add_option("--goal-arrive-deg", a->goal_arrive_deg,
+                   "... and its rotation within this angle (0: not checked)")
+      ->check(CLI::Range(0.0, 180.0))
       ->capture_default_str();
   return [a, scan_cmd, run_cmd]() -> int {
     if (!scan_cmd->parsed() && !run_cmd->parsed()) return -1;
@@ -286,6 +324,8 @@ std::function<int()> addScanCommands(CLI::App& app) {
           throw std::invalid_argument("--goal: expected x,y,z or x,y,z,yaw");
         BusReachOptions ro;
         ro.steps = a->goal_steps;
+        ro.arrive_m = a->goal_arrive_mm / 1000;
+        ro.arrive_deg = a->goal_arrive_deg;
         ro.safe_z_m = map.topZ() + 0.12;
         ro.seed = a->seed;
         MppiOptions mppi;
@@ -293,11 +333,13 @@ std::function<int()> addScanCommands(CLI::App& app) {
         const BusReachResult r = runBusReach(
             *bus, model, map, mppi, gripperDownPose({g[0], g[1], g[2]}, g.size() == 4 ? g[3] : 0.0),
             ro, g_stop);
-        spdlog::info("goal {}: completed={} goal_error_cm={:.3f}", text, r.completed,
-                     100 * r.goal_error_m);
+        spdlog::info("goal {}: completed={} goal_error_cm={:.3f} steps={}{}", text, r.completed,
+                     100 * r.goal_error_m, r.steps, r.arrived ? " (arrived)" : "");
         reaches.push_back(
             {{"goal", text},
              {"completed", r.completed},
+             {"arrived", r.arrived},
+             {"steps", r.steps},
              {"stop_reason", r.stop_reason},
              {"goal_error_cm", 100 * r.goal_error_m},
              {"q_final_rad",

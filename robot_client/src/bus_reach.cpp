@@ -98,7 +98,9 @@ std::string BusReachOptions::validate() const {
         range("startup_timeout_s", startup_timeout_s, 0.1, 600, "s"),
         range("stale_ms", stale_ms, 5, 10000, "ms"),
         range("recover_ms", recover_ms, 0, 60000, "ms"), range("safe_z_m", safe_z_m, -10, 10, "m"),
-        range("rt_priority", rt_priority, 0, 99, "")})
+        range("rt_priority", rt_priority, 0, 99, ""), range("arrive_m", arrive_m, 0, 1, "m"),
+        range("arrive_deg", arrive_deg, 0, 180, "deg"),
+        range("arrive_hold_steps", arrive_hold_steps, 1, 1000, "")})
     if (!e.empty()) return e;
   return {};
 }
@@ -153,7 +155,10 @@ BusReachResult runBusReach(bus::CanTransport& bus, const model::RobotModel& mode
   MppiOptions mppi = mppi_in;
   mppi.dt_s = 1.0 / o.rate_hz;
   ReachController reach(model, map, mppi);
-  reach.plan(q, T_goal, o.safe_z_m, o.guidance, o.seed);
+  if (o.q_goal.size() != 0 && o.q_goal.size() != model.dof())
+    throw std::invalid_argument("reach: q_goal has " + std::to_string(o.q_goal.size()) +
+                                " joints, the arm " + std::to_string(model.dof()));
+  reach.plan(q, T_goal, o.safe_z_m, o.guidance, o.seed, o.q_goal);
   result.guided = reach.guided();
   event(monotonicNs(),
         std::string("planned: ") +
@@ -167,9 +172,10 @@ BusReachResult runBusReach(bus::CanTransport& bus, const model::RobotModel& mode
   master.sendRequest(DriveRequest::kEnable);
   int64_t last_enable = monotonicNs();
   if (!wait([&] {
-        if (monotonicNs() - last_enable > 200'000'000) {
+        if (monotonicNs() - last_enable > 40'000'000) {
           // Requests again (the bridge drops a control frame outside its counter window, as
-          // the first one of a restarted master can be).
+          // the first one of a restarted master can be): after two control periods, as every
+          // move of a scan starts a master and waited 200 ms here before.
           JointBusStates now_st;
           master.latest(&now_st);
           refuseIfLatched(now_st);
@@ -194,6 +200,20 @@ BusReachResult runBusReach(bus::CanTransport& bus, const model::RobotModel& mode
   int64_t fresh_since = 0, enable_sent = 0, last_heartbeat = 0;
   bool estop_reported = false;
   std::atomic<bool> loop_done{false};
+  // Arrival (o.arrive_m): the tool's pose from the carried-forward state, into link poses sized
+  // here so that the loop does not allocate.
+  std::vector<Eigen::Isometry3d> link_poses;
+  model.linkPoses(q, &link_poses);
+  const double arrive_cos = std::cos(o.arrive_deg * M_PI / 360.0);  // of half the angle
+  int arrived_for = 0;
+  auto atGoal = [&](const Eigen::VectorXd& q_now) {
+    model.linkPoses(q_now, &link_poses);
+    const Eigen::Isometry3d& T = link_poses.back();
+    if ((T.translation() - T_goal.translation()).norm() > o.arrive_m) return false;
+    if (o.arrive_deg <= 0) return true;
+    // |w| of the relative rotation's quaternion is the cosine of half its angle.
+    return std::abs(Eigen::Quaterniond(T.linear().transpose() * T_goal.linear()).w()) >= arrive_cos;
+  };
   PeriodicLoop loop(o.rate_hz);
   std::thread control([&] {
     loop.run([&](int64_t now) {
@@ -234,7 +254,15 @@ BusReachResult runBusReach(bus::CanTransport& bus, const model::RobotModel& mode
             ++result.refused_commands;
             ring.push(now, Code::kRefused);
           }
-          return ++result.steps < o.steps;
+          ++result.steps;
+          if (o.arrive_m > 0) {
+            arrived_for = atGoal(q) ? arrived_for + 1 : 0;
+            if (arrived_for >= o.arrive_hold_steps) {
+              result.arrived = true;
+              return false;
+            }
+          }
+          return result.steps < o.steps;
         }
         case Mode::kStopped: {
           if (h == BusHealth::kStale || h == BusHealth::kWaiting) {
@@ -286,7 +314,7 @@ BusReachResult runBusReach(bus::CanTransport& bus, const model::RobotModel& mode
   }
   control.join();
   while (ring.pop(&raw)) event(raw.t_ns, describe(raw.code));
-  result.completed = result.steps >= o.steps;
+  result.completed = result.arrived || result.steps >= o.steps;
   if (!result.completed)
     result.stop_reason = stop.load() ? "stopped by signal" : "timeout before all steps were done";
   // Done: the drives brake to rest and hold.
@@ -303,8 +331,11 @@ BusReachResult runBusReach(bus::CanTransport& bus, const model::RobotModel& mode
   master.latest(&st);
   master.stop();
   result.q_final = st.q;
-  result.tcp_final = model.tipPose(result.q_final).translation();
+  const Eigen::Isometry3d T_final = model.tipPose(result.q_final);
+  result.tcp_final = T_final.translation();
   result.goal_error_m = (result.tcp_final - T_goal.translation()).norm();
+  result.goal_error_deg =
+      Eigen::AngleAxisd(T_final.linear().transpose() * T_goal.linear()).angle() * 180 / M_PI;
   result.loop = loop.stats();
   result.bus = master.counters();
   return result;

@@ -7,8 +7,10 @@ ReachController::ReachController(const model::RobotModel& model, const EsdfMap& 
     : model_(model), controller_(model, map, options) {}
 
 void ReachController::plan(const Eigen::VectorXd& q_start, const Eigen::Isometry3d& T_goal,
-                           double safe_z_m, bool guidance, uint64_t seed) {
+                           double safe_z_m, bool guidance, uint64_t seed,
+                           const Eigen::VectorXd& q_goal) {
   goal_ = T_goal;
+  q_goal_ = q_goal;
   guide_.reset();
   guide_failure_.clear();
   controller_.reset();
@@ -47,7 +49,7 @@ ControlStatus ReachController::step(const Eigen::VectorXd& q, const Eigen::Vecto
     const Eigen::VectorXd& ref = guide_->reference(q);
     controller_.setGoal(guide_->referencePose(), &ref);
   } else {
-    controller_.setGoal(goal_);
+    controller_.setGoal(goal_, q_goal_.size() > 0 ? &q_goal_ : nullptr);
   }
   return controller_.step(q, qd, command);
 }

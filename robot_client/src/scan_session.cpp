@@ -1,5 +1,6 @@
 #include "ngpmpc/robot/scan_session.h"
 
+#include <algorithm>
 #include <condition_variable>
 #include <deque>
 #include <mutex>
@@ -7,6 +8,7 @@
 #include <opencv2/imgproc.hpp>
 #include <thread>
 
+#include "ngpmpc/model/ik.h"
 #include "ngpmpc/robot/bus_reach.h"
 #include "ngpmpc/robot/joint_bus_master.h"
 
@@ -132,6 +134,8 @@ ScanSessionResult runScanSession(bus::CanTransport& bus, const model::RobotModel
     reach.steps = o.reach_steps;
     reach.rate_hz = o.rate_hz;
     reach.guidance = false;
+    reach.arrive_m = o.arrive_m;
+    reach.arrive_deg = o.arrive_deg;
     // Generous: a slow controller (a sanitizer build) runs late, not wrong.
     reach.timeout_s = std::max(30.0, 20.0 * o.reach_steps / o.rate_hz);
     for (size_t v = 0; v < plan.views.size() && !stop; ++v) {
@@ -140,6 +144,18 @@ ScanSessionResult runScanSession(bus::CanTransport& bus, const model::RobotModel
         if (!upload_error.empty()) break;
       }
       reach.seed = o.seed + v;
+      // A configuration for the view, solved from where the arm is (so in its own branch: the
+      // plan's, solved from the start, can lie in another, from which the goal reaches after the
+      // scan failed). Without it the controller, which weighs the tool's rotation lightly,
+      // ended moves 32 degrees (mean) off the view's rotation.
+      reach.q_goal.resize(0);
+      if (o.joint_hints) {
+        model::IkOptions ik;
+        ik.restarts = 0;
+        if (auto q = model::solveIk(model, plan.views[v].T_base_tcp,
+                                    readJointPositions(bus, model, 1.0), ik))
+          reach.q_goal = *q;
+      }
       const BusReachResult r =
           runBusReach(bus, model, prior, o.mppi, plan.views[v].T_base_tcp, reach, stop);
       if (!r.completed) {
@@ -147,6 +163,7 @@ ScanSessionResult runScanSession(bus::CanTransport& bus, const model::RobotModel
         continue;
       }
       ++result.views_reached;
+      result.moves.push_back({r.steps, r.arrived, r.goal_error_m, r.goal_error_deg});
       result.max_goal_error_m = std::max(result.max_goal_error_m, r.goal_error_m);
       std::this_thread::sleep_for(std::chrono::microseconds(int64_t(o.settle_s * 1e6)));
       const Eigen::VectorXd q = readJointPositions(bus, model, 1.0);
@@ -173,7 +190,7 @@ ScanSessionResult runScanSession(bus::CanTransport& bus, const model::RobotModel
       cv.notify_one();
       say("view " + std::to_string(v + 1) + "/" + std::to_string(plan.views.size()) +
           " captured (tool " + std::to_string(1000 * r.goal_error_m).substr(0, 5) +
-          " mm from the view)");
+          " mm from the view after " + std::to_string(r.steps) + " control steps)");
     }
   } catch (...) {
     finishUploads();

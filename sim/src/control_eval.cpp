@@ -5,6 +5,8 @@
 
 #include <chrono>
 #include <cmath>
+#include <stdexcept>
+#include <string>
 
 #include "ngpmpc/common/progress.h"
 #include "ngpmpc/model/ik.h"
@@ -122,21 +124,29 @@ ControlEvalResult evaluateControl(const GroundTruth& truth, const model::RobotMo
     }
     result.reference_success.push_back(ref);
   }
+  result.summarize();
+  result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return result;
+}
+
+void ControlEvalResult::summarize() {
+  if (reference_success.size() != runs.size())
+    throw std::invalid_argument("control eval: " + std::to_string(reference_success.size()) +
+                                " reference outcomes for " + std::to_string(runs.size()) + " runs");
+  max_penetration_cm = goal_error_cm = 0;
   int success = 0, ref_total = 0, ref_success = 0;
-  for (size_t i = 0; i < result.runs.size(); ++i) {
-    const RunResult& r = result.runs[i];
-    result.max_penetration_cm = std::max(result.max_penetration_cm, 100 * r.max_penetration_m);
-    result.goal_error_cm += 100 * r.goal_error_m / double(result.runs.size());
+  for (size_t i = 0; i < runs.size(); ++i) {
+    const RunResult& r = runs[i];
+    max_penetration_cm = std::max(max_penetration_cm, 100 * r.max_penetration_m);
+    goal_error_cm += 100 * r.goal_error_m / double(runs.size());
     success += r.success;
-    if (result.reference_success[i]) {
+    if (reference_success[i]) {
       ++ref_total;
       ref_success += r.success;
     }
   }
-  result.success_rate_pct = 100.0 * success / double(result.runs.size());
-  result.paper_success_rate_pct = ref_total ? 100.0 * ref_success / ref_total : 0.0;
-  result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  return result;
+  success_rate_pct = runs.empty() ? 0.0 : 100.0 * success / double(runs.size());
+  paper_success_rate_pct = ref_total ? 100.0 * ref_success / ref_total : 0.0;
 }
 
 nlohmann::json ControlEvalResult::toJson() const {

@@ -9,6 +9,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <cerrno>
 #include <chrono>
 #include <fstream>
 #include <sstream>
@@ -24,14 +25,19 @@ class ChildProcess {
   /// `destructor_grace_s`: on destruction, SIGTERM and this long to exit before SIGKILL (0:
   /// SIGKILL at once). `own_group`: the child leads its own process group, so that a Ctrl-C on
   /// the terminal reaches only the parent, which then stops its children in order.
+  /// `niceness`: added to the child's nice value (19: runs only on otherwise idle CPU).
   ChildProcess(const std::vector<std::string>& argv, const std::string& log_path,
-               double destructor_grace_s = 0, bool own_group = false)
+               double destructor_grace_s = 0, bool own_group = false, int niceness = 0)
       : log_path_(log_path), destructor_grace_s_(destructor_grace_s) {
     pid_ = fork();
     if (pid_ < 0)
       throw std::runtime_error(argv.empty() ? "fork failed" : argv[0] + ": fork failed");
     if (pid_ == 0) {
       if (own_group) setpgid(0, 0);
+      if (niceness != 0) {
+        errno = 0;
+        if (::nice(niceness) == -1 && errno != 0) _exit(126);
+      }
       const int fd = ::open(log_path.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
       if (fd >= 0) {
         dup2(fd, 1);

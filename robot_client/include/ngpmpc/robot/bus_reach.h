@@ -34,6 +34,15 @@ struct BusReachOptions {
   double safe_z_m = 0.5;
   uint64_t seed = 1;
   int rt_priority = 0;  ///< SCHED_FIFO priority of the control thread; 0 leaves it alone
+  /// Arrival: with arrive_m > 0 the move ends before `steps` once the tool point has been
+  /// within arrive_m of the goal (and, with arrive_deg > 0, its rotation within arrive_deg) for
+  /// arrive_hold_steps control steps in a row; the drives then brake to rest as at the end.
+  double arrive_m = 0;
+  double arrive_deg = 0;
+  int arrive_hold_steps = 5;
+  /// A configuration that reaches the goal (IK), drawing the controller towards it in joint
+  /// space (ReachController::plan); empty: none.
+  Eigen::VectorXd q_goal;
   std::string validate() const;
 };
 
@@ -43,11 +52,13 @@ struct BusReachEvent {
 };
 
 struct BusReachResult {
-  bool completed = false;   ///< all steps done
+  bool completed = false;   ///< all steps done, or arrived (options' arrive_m)
+  bool arrived = false;     ///< ended early at the goal (options' arrive_m)
   std::string stop_reason;  ///< why it ended early, when it did
   Eigen::VectorXd q_final;
   Eigen::Vector3d tcp_final = Eigen::Vector3d::Zero();
-  double goal_error_m = 0;
+  double goal_error_m = 0;    ///< tool position from the goal, at rest
+  double goal_error_deg = 0;  ///< tool rotation from the goal's, at rest
   bool guided = false;
   int steps = 0, hold_steps = 0, interruptions = 0, refused_commands = 0;
   LoopStats loop;

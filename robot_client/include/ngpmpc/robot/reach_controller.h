@@ -19,8 +19,10 @@ class ReachController {
 
   /// Prepares a motion from `q_start` to `T_base_goal` (allocates: call before the loop).
   /// `safe_z_m`: travel height of the guide's legs; `guidance` false goes straight for the goal.
+  /// `q_goal`, if not empty, is a configuration that reaches the goal (from IK): without a guide
+  /// the rollouts are also drawn towards it in joint space (MppiController::setGoal's hint).
   void plan(const Eigen::VectorXd& q_start, const Eigen::Isometry3d& T_base_goal, double safe_z_m,
-            bool guidance, uint64_t seed);
+            bool guidance, uint64_t seed, const Eigen::VectorXd& q_goal = {});
   /// One control period from the measured state. No allocation, no exception.
   ControlStatus step(const Eigen::VectorXd& q, const Eigen::VectorXd& qd, JointCommand* command);
   /// After an interruption (the arm stopped): the warm start no longer applies.
@@ -35,6 +37,7 @@ class ReachController {
   MppiController controller_;
   std::optional<JointPathGuide> guide_;
   Eigen::Isometry3d goal_ = Eigen::Isometry3d::Identity();
+  Eigen::VectorXd q_goal_;  ///< empty: no joint-space hint
   std::string guide_failure_;
 };
 

@@ -24,7 +24,14 @@ namespace ngpmpc::robot {
 struct ScanSessionOptions {
   Eigen::Isometry3d T_tcp_camera = ScanPlanOptions::defaultHandEye();  ///< configured hand-eye
   MppiOptions mppi;
-  int reach_steps = 150;  ///< control steps per move between viewpoints
+  int reach_steps = 150;  ///< control steps per move between viewpoints, at most
+  /// A move ends early once the tool point has stayed within arrive_m of its view and the
+  /// tool's rotation within arrive_deg of the view's for 5 control steps (arrive_m 0: every
+  /// move runs reach_steps).
+  double arrive_m = 0.002;
+  double arrive_deg = 5;
+  /// Draw each move also towards an IK solution for its view, solved from where the arm is.
+  bool joint_hints = true;
   double rate_hz = 50;
   double settle_s = 0.15;  ///< after the move, before the capture
   int jpeg_quality = 92;
@@ -39,6 +46,13 @@ struct ScanSessionResult {
   int frames_repeated = 0;  ///< acknowledged as already stored (sent again after a lost ack)
   int upload_retries = 0;
   double max_goal_error_m = 0;  ///< of the moves, tool position
+  struct Move {
+    int steps = 0;         ///< control steps it took
+    bool arrived = false;  ///< ended at its view before reach_steps
+    double error_m = 0;    ///< tool position from the view, at rest
+    double error_deg = 0;  ///< tool rotation from the view's, at rest
+  };
+  std::vector<Move> moves;  ///< of the views reached, in order
   double seconds = 0;
 };
 

@@ -55,6 +55,9 @@ struct ControlEvalResult {
   double max_penetration_cm = 0, goal_error_cm = 0, success_rate_pct = 0,
          paper_success_rate_pct = 0;
   double seconds = 0;
+  /// The rates, the deepest penetration and the mean goal error from runs and
+  /// reference_success (evaluateControl calls it; call it again after changing either).
+  void summarize();
   nlohmann::json toJson() const;
 };
 
