@@ -54,9 +54,10 @@ TEST(Demo, RunsTheSystemEndToEndAndStopsEveryProcess) {
         "reconstruction (server, CPU)   10 steps", "Table I (reconstructed ESDF)",
         "Table II (reconstructed ESDF)", "robot | scan done"})
     EXPECT_NE(log.find(line), std::string::npos) << line << "\n" << log;
-  for (const char* file : {"mesh.ply", "esdf_metrics.json", "control_metrics.json", "robot.json",
-                           "reconstruction/esdf.vdb", "pictures/sdf_slice.png", "logs/server.log",
-                           "logs/bridge.log", "logs/robot.log"})
+  for (const char* file :
+       {"mesh.ply", "esdf_metrics.json", "control_metrics.json", "robot.json",
+        "reconstruction/esdf.vdb", "pictures/sdf_slice.png", "logs/server.log", "logs/bridge.log",
+        "logs/robot.log", "logs/reference.log", "control_reference.json"})
     EXPECT_TRUE(fs::exists(kOut / "run" / file)) << file;
   EXPECT_EQ(processesWith("ngpmpc-demo-" + std::to_string(demo.pid())), 0);
 }
@@ -78,5 +79,8 @@ TEST(Demo, CtrlCStopsEveryProcessItStarted) {
   EXPECT_NE(demo.log().find("interrupted: stopping every process"), std::string::npos)
       << demo.log();
   EXPECT_EQ(processesWith(bus), 0);
+  // Table II's runs on the exact ESDF, started beside the robot (their command line names the
+  // file they write).
+  EXPECT_EQ(processesWith((kOut / "interrupted" / "control_reference.json").string()), 0);
   if (!::testing::Test::HasFailure()) fs::remove_all(kOut);
 }
