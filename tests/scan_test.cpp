@@ -70,7 +70,11 @@ TEST(WristScan, ServerKilledDuringTheScanResumesWithoutSendingFramesTwice) {
   ASSERT_GE(before_kill, 3u) << robot.log();
   server->signal(SIGKILL);
   server->wait(10);
+  // Down at least 4 s, and until the robot has found it gone (a move can outlast 4 s in the
+  // sanitizer build, and only an upload notices).
   std::this_thread::sleep_for(std::chrono::seconds(4));
+  for (int i = 0; i < 1200 && robot.log().find("retrying in") == std::string::npos; ++i)
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
   server = std::make_unique<ngpmpc::test::ChildProcess>(
       std::vector<std::string>{NGPMPC_SERVER, "--data", data.string(), "--listen", target},
       (kOut / "server2.log").string());
