@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <random>
 
 #include "cpu/environment_map.h"
 #include "cpu/frame_corrections.h"
@@ -101,6 +102,82 @@ TEST(OccupancyGrid, AnUpdateSwitchesOffEmptyCellsAndKeepsDenseOnes) {
                [](const float*, int64_t n, float* sigma) { std::fill(sigma, sigma + n, 0.f); });
   EXPECT_EQ(empty.occupiedShare(), 0.0);
   EXPECT_EQ(marchCount(empty, o, d, empty.rayStart(o, d), 1000), 0);
+}
+
+// A few small dense balls in otherwise empty space (most blocks of 8^3 cells empty): rays from
+// all around through each ball take the same samples as a march cell by cell (up to where the
+// skips' small overshoots end), sample each ball they cross and nothing far from every ball, so
+// no occupied cell is skipped with its empty block. One ball lies in the outer cascade.
+TEST(OccupancyGrid, EmptyBlocksAreSkippedWithoutMissingAnOccupiedCell) {
+  TrainerConfig c = smallGrid();
+  c.occupancy_resolution = 32;  // 4 blocks per side
+  OccupancyGrid grid(c, unitBox()), cell_by_cell(c, unitBox());
+  cell_by_cell.setBlockSkipping(false);
+  // Ball centres in unit-cube coordinates; the last lies in the outer cascade (world x 0.83).
+  const std::vector<Eigen::Vector3f> balls = {
+      {0.3f, 0.3f, 0.3f}, {0.7f, 0.35f, 0.6f}, {0.5f, 0.7f, 0.4f}, {0.85f, 0.5f, 0.5f}};
+  // 0.08 m of world across, about 2.5 cells; light enough (optical depth about 5 along a
+  // chord) that the march does not stop inside.
+  const float radius = 0.02f;
+  const auto nearest = [&](const float* u) {
+    float best = 1e9f;
+    for (const Eigen::Vector3f& b : balls)
+      best = std::min(best, (Eigen::Map<const Eigen::Vector3f>(u) - b).norm());
+    return best;
+  };
+  const auto field = [&](const float* unit, int64_t n, float* sigma) {
+    for (int64_t i = 0; i < n; ++i) sigma[i] = nearest(&unit[3 * i]) < radius ? 100.f : 0.f;
+  };
+  grid.update(true, 50, field);
+  cell_by_cell.update(true, 50, field);
+  const float cell_diagonal = std::sqrt(3.f) * 0.5f / 32;  // in unit coordinates, foreground
+  struct Samples {
+    std::vector<float> unit = std::vector<float>(3 * 4096), t = std::vector<float>(4096),
+                       dt = std::vector<float>(4096);
+    int64_t n = 0;
+  };
+  const auto march = [](const OccupancyGrid& g, const float* o, const float* d) {
+    Samples s;
+    s.n =
+        g.march(o, d, g.rayStart(o, d), 4096, g.minStep(), s.unit.data(), s.t.data(), s.dt.data());
+    return s;
+  };
+  std::mt19937 rng(3);
+  std::normal_distribution<float> normal;
+  int64_t total = 0, total_cell_by_cell = 0;
+  for (size_t k = 0; k < balls.size(); ++k) {
+    // The ball's centre in the world (the foreground cube maps linearly: u = 0.5 + 0.5 x; the
+    // outer ball lies on the x axis at 0.833).
+    const Eigen::Vector3f centre = k + 1 < balls.size()
+                                       ? Eigen::Vector3f((balls[k].array() - 0.5f) * 2.f)
+                                       : Eigen::Vector3f(0.8333f, 0, 0);
+    for (int ray = 0; ray < 20; ++ray) {
+      const Eigen::Vector3f d =
+          k + 1 < balls.size()
+              ? Eigen::Vector3f(normal(rng), normal(rng), normal(rng)).normalized()
+              : Eigen::Vector3f(1, 0.01f * normal(rng), 0.01f * normal(rng)).normalized();
+      const Eigen::Vector3f o = centre - 3.f * d;
+      const Samples s = march(grid, o.data(), d.data()),
+                    ref = march(cell_by_cell, o.data(), d.data());
+      EXPECT_NEAR(double(s.n), double(ref.n), 1.0) << "ball " << k << ", ray " << ray;
+      total += s.n;
+      total_cell_by_cell += ref.n;
+      // Samples on the foreground's balls (the outer one's cells are coarse: only the
+      // comparison above).
+      int64_t on_ball = 0;
+      for (int64_t i = 0; i < s.n; ++i) {
+        const float* u = &s.unit[3 * i];
+        if (!OccupancyGrid::inForeground(u)) continue;
+        EXPECT_LT(nearest(u), radius + cell_diagonal) << "ball " << k << ", ray " << ray;
+        on_ball += (Eigen::Map<const Eigen::Vector3f>(u) - balls[k]).norm() < radius;
+      }
+      if (k + 1 < balls.size()) {
+        EXPECT_GE(on_ball, 1) << "ball " << k << ", ray " << ray;
+      }
+    }
+  }
+  EXPECT_NEAR(double(total), double(total_cell_by_cell), 0.01 * double(total_cell_by_cell));
+  EXPECT_GT(total, 80);
 }
 
 TEST(OccupancyGrid, DuringTheWarmUpNothingIsSkipped) {

@@ -17,6 +17,8 @@ OccupancyGrid::OccupancyGrid(const TrainerConfig& config, const SceneBox& box)
   const float thr = float(config.occupancy_opacity / dt0_);
   density_.assign(cells, 2 * thr);
   bits_.assign(cells, 1);
+  block_grid_ = (grid_ + kBlockCells - 1) / kBlockCells;
+  blocks_.assign(size_t(config.cascades * block_grid_ * block_grid_ * block_grid_), 1);
   occupied_.reserve(cells);
   const int64_t per_update = std::max<int64_t>(2 * config.occupancy_cells_per_update, cells);
   cells_.resize(per_update);
@@ -118,6 +120,31 @@ void OccupancyGrid::update(bool full, int iteration, const DensityFunction& eval
   const int64_t occupied0 =
       std::lower_bound(occupied_.begin(), occupied_.end(), g3) - occupied_.begin();
   occupied_share_ = double(occupied0) / double(g3);
+  updateBlocks();
+}
+
+void OccupancyGrid::updateBlocks() {
+  const int64_t bg = block_grid_, per_cascade = bg * bg * bg;
+  const int64_t q = grid_ / 4;  // the finer cascade's cube: cells [q, 3q) along each axis
+  parallelFor(int64_t(config_.cascades) * per_cascade, [&](int64_t b) {
+    const int c = int(b / per_cascade);
+    const int64_t local = b % per_cascade;
+    const int64_t lo[3] = {local / (bg * bg) * kBlockCells, (local / bg) % bg * kBlockCells,
+                           local % bg * kBlockCells};
+    int64_t hi[3];
+    bool inner = c > 0;
+    for (int a = 0; a < 3; ++a) {
+      hi[a] = std::min<int64_t>(lo[a] + kBlockCells, grid_);
+      inner = inner && lo[a] < 3 * q && hi[a] > q;
+    }
+    bool on = inner || !block_skipping_;
+    for (int64_t i = lo[0]; i < hi[0] && !on; ++i)
+      for (int64_t j = lo[1]; j < hi[1] && !on; ++j) {
+        const uint8_t* row = &bits_[size_t(((int64_t(c) * grid_ + i) * grid_ + j) * grid_)];
+        for (int64_t k = lo[2]; k < hi[2]; ++k) on = on || row[k];
+      }
+    blocks_[size_t(b)] = on;
+  });
 }
 
 }  // namespace ngpmpc::recon::cpu

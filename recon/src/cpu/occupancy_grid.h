@@ -27,6 +27,11 @@ class OccupancyGrid {
   /// each, through `evaluate`, then sets each cell's bit. Before the warm-up share of the
   /// iterations has passed every cell stays on.
   void update(bool full, int iteration, const DensityFunction& evaluate);
+  /// With false, every block stays on, so that the march goes cell by cell (for comparisons).
+  void setBlockSkipping(bool on) {
+    block_skipping_ = on;
+    updateBlocks();
+  }
   /// Share of the foreground cascade's cells that are on.
   double occupiedShare() const { return occupied_share_; }
   /// The foreground step: sqrt(3) / 1024 of the scene cube's side.
@@ -88,9 +93,9 @@ class OccupancyGrid {
   }
 
   /// Marches the ray o + t d from `t_start` through the cascades: a sample of step `dt_min` in
-  /// each occupied foreground cell (longer ones outside it), empty cells skipped, at most `max`
-  /// samples; stops once the grid's optical depth estimate passes 20. Writes unit-cube points,
-  /// t and dt, and returns the count (and the foreground samples in `foreground`).
+  /// each occupied foreground cell (longer ones outside it), empty cells and blocks skipped, at
+  /// most `max` samples; stops once the grid's optical depth estimate passes 20. Writes unit-cube
+  /// points, t and dt, and returns the count (and the foreground samples in `foreground`).
   int64_t march(const float* o, const float* d, float t_start, int64_t max, float dt_min,
                 float* unit, float* t_out, float* dt_out, int64_t* foreground = nullptr) const {
     int64_t n_fg = 0;
@@ -135,12 +140,18 @@ class OccupancyGrid {
         tau += density_[cell] * dt;
         if (tau > kStopDepth) break;
       } else {
-        // Skip to where the ray leaves this empty cell.
+        // Skip to where the ray leaves this empty cell, or its whole block when that is empty.
+        const bool block_empty = !blocks_[size_t(blockOf(c, ijk))];
         float t_exit = std::numeric_limits<float>::infinity();
         for (int a = 0; a < 3; ++a) {
-          const float lo = centre_[a] - half + float(ijk[a]) * cell_size;
+          int64_t i0 = ijk[a], cells = 1;
+          if (block_empty) {
+            i0 = ijk[a] / kBlockCells * kBlockCells;
+            cells = std::min<int64_t>(kBlockCells, grid_ - i0);
+          }
+          const float lo = centre_[a] - half + float(i0) * cell_size;
           if (d[a] > 1e-9f)
-            t_exit = std::min(t_exit, (lo + cell_size - p[a]) / d[a]);
+            t_exit = std::min(t_exit, (lo + float(cells) * cell_size - p[a]) / d[a]);
           else if (d[a] < -1e-9f)
             t_exit = std::min(t_exit, (lo - p[a]) / d[a]);
         }
@@ -152,7 +163,25 @@ class OccupancyGrid {
   }
 
  private:
+  // Blocks of kBlockCells^3 cells, each on when any of its cells is on (and, outside the
+  // foreground cascade, when it reaches into the finer cascade's cube, whose cells this cascade
+  // does not march): the march crosses an empty block in one step instead of cell by cell. As
+  // the grid empties late in training, crossing empty cells one by one had doubled the march's
+  // time (docs/BENCHMARKS.md).
+  static constexpr int64_t kBlockCells = 8;
+  int64_t blockOf(int c, const int64_t* ijk) const {
+    return ((int64_t(c) * block_grid_ + ijk[0] / kBlockCells) * block_grid_ +
+            ijk[1] / kBlockCells) *
+               block_grid_ +
+           ijk[2] / kBlockCells;
+  }
+  /// Sets each block from the cells' bits.
+  void updateBlocks();
+
   TrainerConfig config_;
+  int64_t block_grid_ = 0;  ///< blocks per side
+  bool block_skipping_ = true;
+  std::vector<uint8_t> blocks_;
   int grid_;  ///< cells per side: config_.occupancy_resolution
   float dt0_, half0_;
   float half_[8];  ///< half side of cascade c: half0_ 2^c (config_.cascades <= 8)
