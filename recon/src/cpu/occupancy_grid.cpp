@@ -4,6 +4,14 @@
 #include <utility>
 
 namespace ngpmpc::recon::cpu {
+namespace {
+// The indices along x, y and z (z fastest) of entry `local` of an n^3 grid.
+void axisIndices(int64_t local, int64_t n, int64_t* ijk) {
+  ijk[0] = local / (n * n);
+  ijk[1] = (local / n) % n;
+  ijk[2] = local % n;
+}
+}  // namespace
 
 OccupancyGrid::OccupancyGrid(const TrainerConfig& config, const SceneBox& box)
     : config_(config), grid_(config.occupancy_resolution) {
@@ -34,12 +42,10 @@ void OccupancyGrid::update(bool full, int iteration, const DensityFunction& eval
   auto used = [&](int64_t cell) {
     const int c = int(cell / g3);
     if (c == 0) return true;
-    const int64_t local = cell % g3;
-    const int64_t ijk[3] = {local / (int64_t(grid_) * grid_), (local / grid_) % grid_,
-                            local % grid_};
-    const int64_t q = grid_ / 4;
-    return !(ijk[0] >= q && ijk[0] < 3 * q && ijk[1] >= q && ijk[1] < 3 * q && ijk[2] >= q &&
-             ijk[2] < 3 * q);
+    int64_t ijk[3], next[3];
+    axisIndices(cell % g3, grid_, ijk);
+    for (int a = 0; a < 3; ++a) next[a] = ijk[a] + 1;
+    return !reachesFinerCube(ijk, next);
   };
   int64_t m = 0;
   if (full) {
@@ -59,9 +65,8 @@ void OccupancyGrid::update(bool full, int iteration, const DensityFunction& eval
   for (int64_t i = 0; i < m; ++i) {
     const int64_t cell = cells_[i];
     const int c = int(cell / g3);
-    const int64_t local = cell % g3;
-    const int64_t ijk[3] = {local / (int64_t(grid_) * grid_), (local / grid_) % grid_,
-                            local % grid_};
+    int64_t ijk[3];
+    axisIndices(cell % g3, grid_, ijk);
     const float half = std::ldexp(half0_, c), size = 2 * half / grid_;
     float p[3];
     for (int a = 0; a < 3; ++a) p[a] = centre_[a] - half + (float(ijk[a]) + rng.uniform()) * size;
@@ -125,19 +130,15 @@ void OccupancyGrid::update(bool full, int iteration, const DensityFunction& eval
 
 void OccupancyGrid::updateBlocks() {
   const int64_t bg = block_grid_, per_cascade = bg * bg * bg;
-  const int64_t q = grid_ / 4;  // the finer cascade's cube: cells [q, 3q) along each axis
   parallelFor(int64_t(config_.cascades) * per_cascade, [&](int64_t b) {
     const int c = int(b / per_cascade);
-    const int64_t local = b % per_cascade;
-    const int64_t lo[3] = {local / (bg * bg) * kBlockCells, (local / bg) % bg * kBlockCells,
-                           local % bg * kBlockCells};
-    int64_t hi[3];
-    bool inner = c > 0;
+    int64_t lo[3], hi[3];
+    axisIndices(b % per_cascade, bg, lo);
     for (int a = 0; a < 3; ++a) {
+      lo[a] *= kBlockCells;
       hi[a] = std::min<int64_t>(lo[a] + kBlockCells, grid_);
-      inner = inner && lo[a] < 3 * q && hi[a] > q;
     }
-    bool on = inner || !block_skipping_;
+    bool on = !block_skipping_ || (c > 0 && reachesFinerCube(lo, hi));
     for (int64_t i = lo[0]; i < hi[0] && !on; ++i)
       for (int64_t j = lo[1]; j < hi[1] && !on; ++j) {
         const uint8_t* row = &bits_[size_t(((int64_t(c) * grid_ + i) * grid_ + j) * grid_)];

@@ -166,8 +166,8 @@ class OccupancyGrid {
   // Blocks of kBlockCells^3 cells, each on when any of its cells is on (and, outside the
   // foreground cascade, when it reaches into the finer cascade's cube, whose cells this cascade
   // does not march): the march crosses an empty block in one step instead of cell by cell. As
-  // the grid empties late in training, crossing empty cells one by one had doubled the march's
-  // time (docs/BENCHMARKS.md).
+  // the grid empties late in training the march's time had doubled; the blocks take back about
+  // half of that (docs/BENCHMARKS.md).
   static constexpr int64_t kBlockCells = 8;
   int64_t blockOf(int c, const int64_t* ijk) const {
     return ((int64_t(c) * block_grid_ + ijk[0] / kBlockCells) * block_grid_ +
@@ -177,6 +177,14 @@ class OccupancyGrid {
   }
   /// Sets each block from the cells' bits.
   void updateBlocks();
+  /// Whether the cells [lo, hi) along each axis reach into the cube of cells [grid/4, 3 grid/4)
+  /// that, in a cascade c > 0, lies inside cascade c - 1: this cascade never marches there.
+  bool reachesFinerCube(const int64_t* lo, const int64_t* hi) const {
+    const int64_t q = grid_ / 4;
+    for (int a = 0; a < 3; ++a)
+      if (lo[a] >= 3 * q || hi[a] <= q) return false;
+    return true;
+  }
 
   TrainerConfig config_;
   int64_t block_grid_ = 0;  ///< blocks per side
