@@ -16,11 +16,16 @@ add_library(ngpmpc_recon STATIC
   src/cpu/ray_batch.cpp
   src/training_data.cpp
   src/extraction.cpp
-  src/extraction/density_rules.cpp
   src/extraction/depth_maps.cpp
   src/extraction/esdf.cpp
+  src/extraction/floaters.cpp
+  src/extraction/haze.cpp
+  src/extraction/roof_fill.cpp
+  src/extraction/specks.cpp
   src/extraction/stages.h
+  src/extraction/table_plane.cpp
   src/extraction/visibility.cpp
+  src/extraction/workspace_floor.cpp
   src/extraction_options.cpp
   src/reconstruct.cpp)
 # src/: the CPU backend's own headers (cpu/), for its sources and the recon tests only.

@@ -156,76 +156,69 @@ ExtractionResult extractFromDensity(DenseGrid density, const CameraIntrinsics& c
   } else {
     for (size_t n = 0; n < density.values().size(); ++n)
       field_grid.values()[n] = logField(density.values()[n]);
-    auto t0 = Clock::now();
-    if (o.carve_floaters && !poses.empty()) {
-      // Dense voxels that `carve_views` cameras see well past (by their depth maps) are haze or
-      // floaters that the rays went through: free. Near the depth surfaces the density decides.
-      const DepthMaps maps =
-          renderDepthMaps(density, camera, poses, o.depth_map_scale, o.surface_transmittance);
-      const SurfaceDistances ahead(maps, T_cam_base, centres, float(o.mesh_voxel_m), o);
-      const float margin = float(o.floater_margin_m / o.mesh_voxel_m);
-      r.floater_voxels =
-          visitVoxels(dspec, ahead, "floaters", [&](int i, int j, int k, auto distance) {
-            float& f = field_grid.at(i, j, k);
-            if (f >= 0) return false;
-            const float a = distance() - margin;
-            if (a <= 0) return false;
-            f = std::min(a, kFieldClamp);
-            return true;
-          });
-      r.seconds_floaters = since(t0);
-      t0 = Clock::now();
-    }
-    if (o.haze_peak_density > 0) {
-      t0 = Clock::now();
-      r.haze_voxels = freeHaze(field_grid, density, o);
-      r.seconds_floaters += since(t0);
-    }
+    // The density rules, one stage each (extraction/*.cpp), in this order; each is timed and
+    // what it changed counted (ExtractionResult::stages).
+    StageRunner stage(field_grid, r.stages);
+    if (o.carve_floaters && !poses.empty())
+      r.floater_voxels = stage("floaters", [&] {
+        return carveFloaters(field_grid, density, camera, poses, T_cam_base, centres, o);
+      });
+    if (o.haze_peak_density > 0)
+      r.haze_voxels = stage("haze", [&] { return freeHaze(field_grid, density, o); });
     // The table plane first: with TableRules::kIfFound it decides whether the rules that
     // assume a table run at all.
     const bool fit_table = o.table_rules != TableRules::kOff &&
                            (o.table_layer_m > 0 || o.table_rules == TableRules::kIfFound);
-    if (fit_table) {
-      t0 = Clock::now();
-      r.table = fitTablePlane(density, workspace, o.density_threshold);
-      r.seconds_floaters += since(t0);
-    }
+    if (fit_table)
+      stage("table plane", [&] {
+        r.table = fitTablePlane(density, workspace, o.density_threshold);
+        return int64_t(0);
+      });
     r.table_rules_applied = o.table_rules == TableRules::kOn ||
                             (o.table_rules == TableRules::kIfFound && r.table.found);
-    if (o.min_component_m3 > 0 && r.table_rules_applied) {
-      t0 = Clock::now();
-      r.speck_voxels =
-          removeSpecks(field_grid, int64_t(o.min_component_m3 / std::pow(o.mesh_voxel_m, 3)));
-      r.seconds_floaters += since(t0);
+    if (o.min_component_m3 > 0 && r.table_rules_applied)
+      r.speck_voxels = stage("specks", [&] {
+        return removeSpecks(field_grid, int64_t(o.min_component_m3 / std::pow(o.mesh_voxel_m, 3)));
+      });
+    // The table top the rules use: the fit, or where the workspace is known to stand on the
+    // table (TableRules::kOn) and TablePlaneSource says so, the workspace's bottom face.
+    TablePlane top = r.table;
+    const bool floor_top = o.table_rules == TableRules::kOn &&
+                           (o.table_plane == TablePlaneSource::kFloor ||
+                            (o.table_plane == TablePlaneSource::kFitOrFloor && !r.table.found));
+    if (floor_top) {
+      top = TablePlane{};
+      top.a = workspace.min().z();
+      top.found = true;
     }
-    if (o.table_layer_m > 0 && r.table_rules_applied && r.table.found) {
-      t0 = Clock::now();
-      r.table_columns =
-          flattenTable(field_grid, density, r.table, o.table_layer_m, o.table_layer_peak_density);
-      r.seconds_floaters += since(t0);
-    }
+    r.table_from_floor = floor_top;
+    if (o.table_layer_m > 0 && r.table_rules_applied && top.found)
+      r.table_columns = stage("table layer", [&] {
+        return flattenTable(field_grid, density, top, r.table.found ? r.table : top,
+                            o.table_layer_m, o.table_layer_peak_density, o.table_layer_clearance_m);
+      });
     if (o.roof_fill_density > 0 && r.table_rules_applied) {
-      t0 = Clock::now();
-      TablePlane floor = r.table;
+      TablePlane floor = top;
       if (!floor.found) floor.a = workspace.min().z(), floor.b = floor.c = 0;
-      r.roof_voxels = fillUnderRoofs(field_grid, density, floor, o.roof_fill_density);
-      r.seconds_floaters += since(t0);
+      r.roof_voxels = stage("roof fill", [&] {
+        return fillUnderRoofs(field_grid, density, floor, o.roof_fill_density);
+      });
     }
-    if (o.workspace_floor && r.table_rules_applied) {
-      t0 = Clock::now();
-      r.floor_voxels = solidFloor(field_grid, workspace.min().z());
-      r.seconds_floaters += since(t0);
-    }
-    t0 = Clock::now();
+    if (o.workspace_floor && r.table_rules_applied)
+      r.floor_voxels =
+          stage("workspace floor", [&] { return solidFloor(field_grid, workspace.min().z()); });
+    r.seconds_floaters = stage.seconds();  // the density rules together
+    auto t0 = Clock::now();
     first = marchingCubes(field_grid);
     r.seconds_mesh = since(t0);
     // Visibility: a density-free voxel is observed when the segment from some camera to it is
     // inside that camera's image and crosses no surface. Everything else is occupied unless the
     // caller asks otherwise: nobody looked there.
-    t0 = Clock::now();
     if (!o.unobserved_free && !first.triangles.empty())
-      r.unobserved_voxels = markUnobserved(field_grid, first, camera, T_cam_base, centres, o);
-    r.seconds_visibility = since(t0);
+      r.unobserved_voxels = stage("visibility", [&] {
+        return markUnobserved(field_grid, first, camera, T_cam_base, centres, o);
+      });
+    r.seconds_visibility = stage.seconds() - r.seconds_floaters;
   }
 
   auto t0 = Clock::now();

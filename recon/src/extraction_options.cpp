@@ -8,7 +8,7 @@ namespace {
 using P = Parameter<ExtractionOptions>;
 using O = ExtractionOptions;
 
-const std::array<P, 22> kParameters = {{
+const std::array<P, 24> kParameters = {{
     {"mesh_voxel_m", "--mesh-voxel", "m", 0.0005, 0.05, "density sampling for marching cubes",
      &O::mesh_voxel_m},
     {"surface", "--surface", "", 0, 0,
@@ -65,6 +65,17 @@ const std::array<P, 22> kParameters = {{
      "density surface: a column with a density of this from 3 mm over the table plane up holds "
      "an object, and keeps its own surface",
      &O::table_layer_peak_density},
+    {"table_layer_clearance_m", "--table-clearance", "m", 0.0, 0.05,
+     "density surface: a table-only column is flattened only when every column this near holds "
+     "only the table too (0: every one)",
+     &O::table_layer_clearance_m},
+    {"table_plane", "--table-plane", "", 0, 0,
+     "density surface, with --table-rules on: the table top the table layer is put on: fit (the "
+     "plane fitted to the density, where found) | fit_or_floor (else the workspace's bottom "
+     "face) | floor (the workspace's bottom face)",
+     ChoiceMember<O>{[](const O& o) { return int(o.table_plane); },
+                     [](O& o, int v) { o.table_plane = TablePlaneSource(v); },
+                     {"fit", "fit_or_floor", "floor"}}},
     {"roof_fill_density", "--roof-fill", "1/m", 0.0, 1e6,
      "density surface: under a solid roof, voxels of the same column down to the table with at "
      "least this density are solid: an object's unseen inside (0: off)",

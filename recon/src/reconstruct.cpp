@@ -538,7 +538,26 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
                            {"z_m", {geo.table.a, geo.table.b, geo.table.c}},
                            {"support", geo.table.support},
                            {"rms_m", geo.table.rms_m},
-                           {"columns_flattened", geo.table_columns}};
+                           {"columns_flattened", geo.table_columns},
+                           {"flattened_onto", geo.table_from_floor ? "workspace floor" : "fit"}};
+  {
+    // What each stage of the chain changed, and its time (also on stderr).
+    nlohmann::json stages = nlohmann::json::array();
+    std::string line = "extraction stages:";
+    for (const StageReport& st : geo.stages) {
+      stages.push_back({{"name", st.name},
+                        {"seconds", st.seconds},
+                        {"voxels_freed", st.freed},
+                        {"voxels_made_solid", st.made_solid}});
+      char part[160];
+      std::snprintf(part, sizeof part, "%s %s -%lld +%lld (%.1f s)", line.back() == ':' ? "" : ",",
+                    st.name.c_str(), static_cast<long long>(st.freed),
+                    static_cast<long long>(st.made_solid), st.seconds);
+      line += part;
+    }
+    std::fprintf(stderr, "%s\n", line.c_str());
+    report["extraction_stages"] = stages;
+  }
   report["roof_fill_share"] =
       geo.density_voxels ? double(geo.roof_voxels) / double(geo.density_voxels) : 0.0;
   report["floor_share"] =

@@ -22,9 +22,9 @@ TEST(ExtractionParameters, NamesAndFlagsAreUniqueAndEveryEntryIsDocumented) {
     EXPECT_EQ(std::string(p.flag).rfind("--", 0), 0u) << p.flag;
     EXPECT_GT(std::string(p.meaning).size(), 10u) << p.name;
   }
-  // One entry per member of ExtractionOptions (22 today): a member added without its entry
+  // One entry per member of ExtractionOptions (24 today): a member added without its entry
   // changes this count's meaning, so the two are updated together.
-  EXPECT_EQ(names.size(), 22u);
+  EXPECT_EQ(names.size(), 24u);
 }
 
 TEST(ExtractionParameters, ValidationNamesTheFieldAndItsRange) {

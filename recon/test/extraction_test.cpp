@@ -486,6 +486,40 @@ TEST_F(TableFlattening, SoftTopIsPutOnItsPlaneAndObjectsStay) {
   EXPECT_GT(k.occupancy.sample(Eigen::Vector3d(0.575, 0.065, -0.004)), 0.f);
 }
 
+// Each stage of the density chain reports, in the order it ran, what it changed: the counts
+// the result keeps per rule are the stages' own sign changes.
+TEST_F(TableFlattening, EachStageReportsWhatItChangedInOrder) {
+  const ExtractionResult r = run(ExtractionOptions{});
+  std::vector<std::string> names;
+  for (const StageReport& s : r.stages) names.push_back(s.name);
+  EXPECT_EQ(names,
+            (std::vector<std::string>{"floaters", "haze", "table plane", "specks", "table layer",
+                                      "roof fill", "workspace floor", "visibility"}));
+  const auto find = [&](const std::string& name) {
+    for (const StageReport& s : r.stages)
+      if (s.name == name) return s;
+    ADD_FAILURE() << "no stage " << name;
+    return StageReport{};
+  };
+  EXPECT_EQ(find("floaters").freed, r.floater_voxels);
+  EXPECT_EQ(find("haze").freed, r.haze_voxels);
+  EXPECT_EQ(find("specks").freed, r.speck_voxels);
+  EXPECT_EQ(find("roof fill").made_solid, r.roof_voxels);
+  EXPECT_EQ(find("workspace floor").made_solid, r.floor_voxels);
+  EXPECT_EQ(find("visibility").made_solid, r.unobserved_voxels);
+  const StageReport plane = find("table plane");
+  EXPECT_EQ(plane.freed + plane.made_solid, 0);  // a fit: it changes nothing
+  const StageReport layer = find("table layer");
+  EXPECT_GT(layer.freed, 0);       // the haze and the soft top over the plane
+  EXPECT_GT(layer.made_solid, 0);  // the hole under it
+  double total = 0;
+  for (const StageReport& s : r.stages) {
+    EXPECT_GE(s.seconds, 0.0) << s.name;
+    total += s.seconds;
+  }
+  EXPECT_NEAR(r.seconds_floaters + r.seconds_visibility, total, 1e-9);
+}
+
 TEST_F(TableFlattening, NoTableNoPlaneAndBadValuesNamed) {
   AnalyticField ball([](const Eigen::Vector3f& p) {
     return (p - Eigen::Vector3f(0.5f, 0.f, 0.06f)).norm() < 0.03f;
@@ -507,6 +541,99 @@ TEST_F(TableFlattening, NoTableNoPlaneAndBadValuesNamed) {
   o.table_layer_m = 0.015;
   o.table_layer_peak_density = -1;
   EXPECT_THROW(run(o), std::invalid_argument);
+}
+
+// The workspace's bottom face (z = 0) as the table top (ExtractionOptions::table_plane). The
+// trained table is a soft ridge whose peak lies 2.5 mm above the true top, as trained tables do;
+// in the second field the table carries no density at all (untextured) and haze spots of 80/m
+// lie over it at heights that differ from column to column, so that no plane is found. A dense
+// box stands on both.
+class TableFromFloor : public ::testing::Test {
+ protected:
+  static bool inBox(const Eigen::Vector3f& p) {
+    return p.x() > 0.46f && p.x() < 0.54f && p.y() > -0.04f && p.y() < 0.04f && p.z() < 0.05f;
+  }
+  static float ridge(const Eigen::Vector3f& p) {
+    if (inBox(p)) return 5e3f;
+    const float h = p.z() - 0.0025f;
+    return 300.f * std::exp(-h * h / (0.003f * 0.003f)) + (p.z() < 0 ? 20.f : 0.f);
+  }
+  // Spots in a third of the 1 cm patches, at 2, 6 or 10 mm: at most a ninth of the columns
+  // agree on a height. Negative where a patch has none.
+  static float spotCentre(float x, float y) {
+    const int ix = int(std::floor(x / 0.01f)), iy = int(std::floor(y / 0.01f));
+    if (((ix + iy) % 3 + 3) % 3 != 0) return -1.f;
+    return 0.002f + 0.004f * float(((ix * 7 + iy * 3) % 3 + 3) % 3);
+  }
+  // A low, weak lip (80/m, 5 mm high) along the box's -x side: part of the object, with no
+  // dense density in its columns.
+  static bool inLip(const Eigen::Vector3f& p) {
+    return p.x() > 0.456f && p.x() <= 0.46f && std::abs(p.y()) < 0.04f && p.z() < 0.005f;
+  }
+  static float spots(const Eigen::Vector3f& p) {
+    if (inBox(p)) return 5e3f;
+    if (inLip(p)) return 80.f;
+    const float centre = spotCentre(p.x(), p.y());
+    return centre > 0 && std::abs(p.z() - centre) < 0.0015f ? 80.f : 2.f;
+  }
+  ExtractionResult run(float (*sigma)(const Eigen::Vector3f&), ExtractionOptions o) {
+    o.surface_offset_m = 0;   // distances to where the rules put the surface
+    o.haze_peak_density = 0;  // the table rules' own effect: the haze and speck rules would
+    o.min_component_m3 = 0;   // free the spots
+    o.carve_floaters = false;
+    AnalyticField field(AnalyticField::Density{}, sigma);
+    return extractGeometry(field, kCamera, ring(Eigen::Vector3d(0.5, 0, 0.03), 0.35, 0.3, 12),
+                           GridSpec::covering(ws_.min(), ws_.max(), 0.002), ws_, o);
+  }
+  const Eigen::AlignedBox3d ws_{Eigen::Vector3d(0.4, -0.1, 0.0), Eigen::Vector3d(0.6, 0.1, 0.12)};
+};
+
+TEST_F(TableFromFloor, TheFloorReplacesARaisedOrMissingFitAndObjectsStay) {
+  const Eigen::Vector3d open_table(0.43, -0.07, 0.0015), box(0.5, 0.0, 0.02);
+  ExtractionOptions fit, floor, fit_or_floor;
+  floor.table_plane = TablePlaneSource::kFloor;
+  fit_or_floor.table_plane = TablePlaneSource::kFitOrFloor;
+  // The ridge: the fit finds it 2.5 mm up and puts the surface there; the floor puts it at 0.
+  const ExtractionResult a = run(&TableFromFloor::ridge, fit);
+  ASSERT_TRUE(a.table.found);
+  EXPECT_NEAR(a.table.a, 0.0025, 7e-4);
+  EXPECT_FALSE(a.table_from_floor);
+  EXPECT_LT(a.esdf.sample(open_table), 0.f);
+  const ExtractionResult b = run(&TableFromFloor::ridge, floor);
+  EXPECT_TRUE(b.table_from_floor);
+  EXPECT_GT(b.table_columns, 0);
+  EXPECT_NEAR(b.esdf.sample(open_table), 0.0015, 7e-4);
+  EXPECT_LT(b.esdf.sample(box), -0.01f);
+  // fit_or_floor keeps a found fit.
+  EXPECT_FALSE(run(&TableFromFloor::ridge, fit_or_floor).table_from_floor);
+  // The spots: no plane; the fit leaves them solid, fit_or_floor flattens onto the floor.
+  const ExtractionResult c = run(&TableFromFloor::spots, fit);
+  ASSERT_FALSE(c.table.found);
+  EXPECT_EQ(c.table_columns, 0);
+  // The patch at x 0.44-0.45, y -0.08 to -0.07 (ix 44, iy -8) holds a spot at 10 mm.
+  ASSERT_NEAR(spotCentre(0.445f, -0.075f), 0.010f, 1e-6f);
+  const Eigen::Vector3d in_spot(0.445, -0.075, 0.010);
+  EXPECT_LT(c.esdf.sample(in_spot), 0.f);
+  const ExtractionResult d = run(&TableFromFloor::spots, fit_or_floor);
+  EXPECT_TRUE(d.table_from_floor);
+  EXPECT_GT(d.table_columns, 0);
+  EXPECT_NEAR(d.esdf.sample(in_spot), in_spot.z(), 1e-3);
+  EXPECT_LT(d.esdf.sample(box), -0.01f);
+  EXPECT_LT(d.occupancy.sample(Eigen::Vector3d(0.445, -0.075, -0.004)), 0.f);  // under the floor
+  // Without a clearance the weak lip is flattened with the table; 4 mm (two columns) keeps it.
+  const Eigen::Vector3d lip(0.458, 0.0, 0.002);
+  EXPECT_GT(d.esdf.sample(lip), 0.f);
+  fit_or_floor.table_layer_clearance_m = 0.004;
+  const ExtractionResult kept = run(&TableFromFloor::spots, fit_or_floor);
+  EXPECT_LT(kept.esdf.sample(lip), 0.f);
+  EXPECT_LT(kept.table_columns, d.table_columns);
+  EXPECT_NEAR(kept.esdf.sample(in_spot), in_spot.z(), 1e-3);  // far from the box: flattened
+  fit_or_floor.table_layer_clearance_m = 0;
+  // Data not known to stand on a table (if_found): the floor never stands in for the fit.
+  fit_or_floor.table_rules = TableRules::kIfFound;
+  const ExtractionResult e = run(&TableFromFloor::spots, fit_or_floor);
+  EXPECT_FALSE(e.table_from_floor);
+  EXPECT_EQ(e.table_columns, 0);
 }
 
 // A box whose top is dense and whose side walls stay under the surface threshold (seen only at

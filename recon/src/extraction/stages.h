@@ -1,8 +1,9 @@
 #pragma once
 // The stages of the extraction (extraction.h) that extractFromDensity() runs in order, each
-// with its own file: depth maps and the distances ahead of their surfaces (depth carving and
-// floater carving), the density rules (specks, haze, table plane, roofs), the visibility of
-// free space from the training cameras, and the ESDF from the final mesh. Internal to recon.
+// with its own file: depth maps and the distances ahead of their surfaces (depth_maps.cpp, for
+// depth carving and floater carving), then the density rules: floaters, haze, table plane and
+// table layer, specks, roof fill, workspace floor; the visibility of free space from the
+// training cameras, and the ESDF from the final mesh. Internal to recon.
 
 #include <tbb/enumerable_thread_specific.h>
 #include <tbb/parallel_for.h>
@@ -136,6 +137,78 @@ int64_t visitVoxels(const GridSpec& spec, const SurfaceDistances& ahead, const c
   return count.load();
 }
 
+constexpr double kTableSkin = 0.003;  // the table's own density falls off within this
+
+// Runs `column(i, j, zp)` over the grid's columns in parallel, zp the plane's height there, and
+// sums what it returns.
+template <class Column>
+inline int64_t sumOverColumns(const GridSpec& g, const TablePlane& plane, Column column) {
+  std::atomic<int64_t> sum{0};
+  tbb::parallel_for(0, g.dims.x(), [&](int i) {
+    int64_t local = 0;
+    for (int j = 0; j < g.dims.y(); ++j) {
+      const Eigen::Vector3d p = g.point(i, j, 0);
+      local += column(i, j, plane.z(p.x(), p.y()));
+    }
+    sum += local;
+  });
+  return sum.load();
+}
+
+// Runs the stages of the chain on one signed field (negative solid): each stage's time, and the
+// voxels it freed and made solid, from the field's signs before and after, go to `out`.
+class StageRunner {
+ public:
+  StageRunner(DenseGrid& field, std::vector<StageReport>& out) : field_(field), out_(out) {}
+  /// Runs `stage()` (which returns a count of its own) as the stage `name`; returns that count.
+  template <class Stage>
+  int64_t operator()(const char* name, Stage&& stage) {
+    const std::vector<float>& v = field_.values();
+    solid_.resize(v.size());
+    tbb::parallel_for(size_t(0), v.size(), kChunk, [&](size_t c) {
+      for (size_t n = c; n < std::min(v.size(), c + kChunk); ++n) solid_[n] = v[n] < 0;
+    });
+    const Clock::time_point t0 = Clock::now();
+    const int64_t result = stage();
+    StageReport report;
+    report.name = name;
+    report.seconds = since(t0);
+    std::atomic<int64_t> freed{0}, made{0};
+    tbb::parallel_for(size_t(0), v.size(), kChunk, [&](size_t c) {
+      int64_t f = 0, m = 0;
+      for (size_t n = c; n < std::min(v.size(), c + kChunk); ++n) {
+        const bool now = v[n] < 0;
+        f += solid_[n] && !now;
+        m += !solid_[n] && now;
+      }
+      freed += f;
+      made += m;
+    });
+    report.freed = freed;
+    report.made_solid = made;
+    total_ += report.seconds;
+    out_.push_back(report);
+    return result;
+  }
+  /// The stages' time so far.
+  double seconds() const { return total_; }
+
+ private:
+  static constexpr size_t kChunk = size_t(1) << 16;
+  DenseGrid& field_;
+  std::vector<StageReport>& out_;
+  std::vector<uint8_t> solid_;
+  double total_ = 0;
+};
+
+/// Floater carving (ExtractionOptions::carve_floaters): dense voxels of `field_grid` that
+/// `carve_views` cameras see more than `floater_margin_m` past (depth maps of `density` at
+/// `surface_transmittance`) are freed. Returns how many.
+int64_t carveFloaters(DenseGrid& field_grid, const DenseGrid& density,
+                      const CameraIntrinsics& camera, const std::vector<Eigen::Isometry3d>& poses,
+                      const std::vector<Eigen::Isometry3f>& T_cam_base,
+                      const std::vector<Eigen::Vector3f>& centres, const ExtractionOptions& o);
+
 /// Frees the solid parts of `field` (negative) made of fewer than `min_voxels` face-connected
 /// voxels that do not reach the grid's bottom face: specks of density in the air. What rests on
 /// the table is connected to it, and the table fills the grid's bottom (the grid reaches below
@@ -150,9 +223,13 @@ std::vector<float> cubeMaximum(const std::vector<float>& v, const Eigen::Vector3
 int64_t freeHaze(DenseGrid& field_grid, const DenseGrid& density, const ExtractionOptions& o);
 
 /// Puts the surface of each table-only column of `field` (negative solid) on the plane: see
-/// ExtractionOptions::table_layer_m. Returns the number of columns changed.
+/// ExtractionOptions::table_layer_m. A column holds only the table when nothing from 3 mm over
+/// `ridge` (the density's own table top, where it lies above `plane`; else `plane`) up reaches
+/// `peak_density`; with `clearance_m` > 0, only those whose neighbours within that distance
+/// hold only the table too are flattened. Returns the number of columns changed.
 int64_t flattenTable(DenseGrid& field, const DenseGrid& density, const TablePlane& plane,
-                     double layer_m, double peak_density);
+                     const TablePlane& ridge, double layer_m, double peak_density,
+                     double clearance_m);
 
 /// ExtractionOptions::workspace_floor: voxels below `floor_z` become solid, and the field
 /// within kFieldClamp voxels above it no more than the distance to it (in voxels), so that

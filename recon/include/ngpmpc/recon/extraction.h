@@ -5,6 +5,7 @@
 
 #include <Eigen/Geometry>
 #include <filesystem>
+#include <string>
 #include <vector>
 
 #include "ngpmpc/common/camera.h"
@@ -37,6 +38,14 @@ struct TablePlane {
 TablePlane fitTablePlane(const DenseGrid& density, const Eigen::AlignedBox3d& workspace,
                          double min_peak_density);
 
+/// One stage of the extraction chain as it ran: its time and what it changed in the signed field.
+struct StageReport {
+  std::string name;
+  double seconds = 0;
+  int64_t freed = 0;       ///< voxels solid before the stage and free after it
+  int64_t made_solid = 0;  ///< voxels free before the stage and solid after it
+};
+
 struct ExtractionResult {
   Mesh mesh;
   DenseGrid occupancy;  ///< the signed field on the density grid: negative is solid
@@ -48,11 +57,15 @@ struct ExtractionResult {
   int64_t haze_voxels = 0;     ///< voxels freed by `haze_peak_density`
   TablePlane table;            ///< the fitted table top (kDensity with `table_layer_m` > 0)
   int64_t table_columns = 0;   ///< columns whose surface was put on the table plane
-  int64_t roof_voxels = 0;     ///< voxels made solid by `roof_fill_density`
-  int64_t floor_voxels = 0;    ///< voxels made solid by `workspace_floor`
+  /// Whether the table rules used the workspace's bottom face instead of the fitted plane
+  /// (ExtractionOptions::table_plane).
+  bool table_from_floor = false;
+  int64_t roof_voxels = 0;   ///< voxels made solid by `roof_fill_density`
+  int64_t floor_voxels = 0;  ///< voxels made solid by `workspace_floor`
   /// Whether the table rules ran (ExtractionOptions::table_rules; kIfFound: a plane was found).
   bool table_rules_applied = false;
-  double open_edge_share = 0;  ///< of the mesh edges inside the workspace
+  double open_edge_share = 0;       ///< of the mesh edges inside the workspace
+  std::vector<StageReport> stages;  ///< the density rules and visibility, in the order they ran
   double seconds_density = 0, seconds_mesh = 0, seconds_visibility = 0, seconds_esdf = 0,
          seconds_floaters = 0;
 };

@@ -32,6 +32,13 @@ enum class TableRules {
   kOff,      ///< never (an object scan with no table)
 };
 
+/// Which plane the table rules take as the table's top (kDensity, with TableRules::kOn).
+enum class TablePlaneSource {
+  kFit,         ///< the plane fitted to the density (fitTablePlane), where one is found
+  kFitOrFloor,  ///< the fitted plane where found, else the workspace's bottom face
+  kFloor,       ///< the workspace's bottom face (the scene format puts it on the table top)
+};
+
 struct ExtractionOptions {
   double mesh_voxel_m = 0.002;  ///< density sampling for marching cubes
   SurfaceSource surface = SurfaceSource::kDensity;
@@ -68,6 +75,14 @@ struct ExtractionOptions {
   /// plane. Under the plane is solid in every column. 0: off.
   double table_layer_m = 0.015;
   double table_layer_peak_density = 120;
+  /// A table-only column is flattened only when every column within this distance holds only
+  /// the table too: the weak lowest walls of objects lie next to columns that hold them.
+  /// 0: every table-only column.
+  double table_layer_clearance_m = 0;
+  /// The plane the table layer is flattened onto. Only with TableRules::kOn (the workspace is
+  /// known to stand on the table) does the workspace's bottom face stand in for the fit;
+  /// otherwise the fit alone.
+  TablePlaneSource table_plane = TablePlaneSource::kFit;
   /// kDensity: under a solid voxel (a roof, 3 mm or more above the table plane or, with no
   /// plane found, the workspace's bottom), every voxel of the same column down to the table
   /// whose density reaches this (1/m) is solid: an object's unseen inside. 0: off. 5/m on the
