@@ -338,6 +338,9 @@ TEST(TableRules, WithNoTableTheTableRulesStayOffUnlessForced) {
     o.carve_floaters = false;
     o.surface_offset_m = 0;
     o.unobserved_free = true;  // the rules alone
+    // The fitted plane (none without a table), so that the floor below is the floor rule's;
+    // with kFloor the table layer makes it solid first (TableFromFloor).
+    o.table_plane = TablePlaneSource::kFit;
     for (const TableRules rules : {TableRules::kOn, TableRules::kIfFound, TableRules::kOff}) {
       SCOPED_TRACE(std::string(table ? "table, " : "no table, ") + (rules == TableRules::kOn ? "on"
                                                                     : rules == TableRules::kOff
@@ -373,6 +376,7 @@ TEST(WorkspaceFloor, AnUnseenTableTopComesBackAsTheWorkspaceFloor) {
   ExtractionOptions o;
   o.surface_offset_m = 0;
   o.unobserved_free = true;  // the cameras see through the missing table: the rule alone
+  o.table_plane = TablePlaneSource::kFit;  // no plane found: no table layer either
   o.workspace_floor = false;
   const ExtractionResult without = extractGeometry(field, kCamera, poses, spec, ws, o);
   const Eigen::Vector3d above_table(0.44, 0.07, 0.02);
@@ -454,7 +458,9 @@ class TableFlattening : public ::testing::Test {
 
 TEST_F(TableFlattening, SoftTopIsPutOnItsPlaneAndObjectsStay) {
   ExtractionOptions on;
-  on.surface_offset_m = 0;  // distances to where the rule put the surface
+  on.surface_offset_m = 0;                  // distances to where the rule put the surface
+  on.table_plane = TablePlaneSource::kFit;  // the fitted plane's own rule
+  on.table_layer_clearance_m = 0;
   const ExtractionResult r = run(on);
   ASSERT_TRUE(r.table.found);
   EXPECT_NEAR(r.table.z(0.5, 0.0), top(0.5f, 0.f), 5e-4);
@@ -591,6 +597,8 @@ class TableFromFloor : public ::testing::Test {
 TEST_F(TableFromFloor, TheFloorReplacesARaisedOrMissingFitAndObjectsStay) {
   const Eigen::Vector3d open_table(0.43, -0.07, 0.0015), box(0.5, 0.0, 0.02);
   ExtractionOptions fit, floor, fit_or_floor;
+  for (ExtractionOptions* o : {&fit, &floor, &fit_or_floor}) o->table_layer_clearance_m = 0;
+  fit.table_plane = TablePlaneSource::kFit;
   floor.table_plane = TablePlaneSource::kFloor;
   fit_or_floor.table_plane = TablePlaneSource::kFitOrFloor;
   // The ridge: the fit finds it 2.5 mm up and puts the surface there; the floor puts it at 0.

@@ -77,12 +77,13 @@ struct ExtractionOptions {
   double table_layer_peak_density = 120;
   /// A table-only column is flattened only when every column within this distance holds only
   /// the table too: the weak lowest walls of objects lie next to columns that hold them.
-  /// 0: every table-only column.
-  double table_layer_clearance_m = 0;
+  /// 0: every table-only column. 2 mm (one column at the 2 mm mesh voxel) with kFloor.
+  double table_layer_clearance_m = 0.002;
   /// The plane the table layer is flattened onto. Only with TableRules::kOn (the workspace is
   /// known to stand on the table) does the workspace's bottom face stand in for the fit;
-  /// otherwise the fit alone.
-  TablePlaneSource table_plane = TablePlaneSource::kFit;
+  /// otherwise the fit alone. kFloor with a 2 mm clearance on the generator's tuning seeds 1-8
+  /// (docs/SCENE_GENERATOR.md, "Tuning record"): the fitted plane sits over the true top.
+  TablePlaneSource table_plane = TablePlaneSource::kFloor;
   /// kDensity: under a solid voxel (a roof, 3 mm or more above the table plane or, with no
   /// plane found, the workspace's bottom), every voxel of the same column down to the table
   /// whose density reaches this (1/m) is solid: an object's unseen inside. 0: off. 5/m on the
