@@ -1,7 +1,6 @@
 // Stages "table plane" (fitTablePlane) and "table layer" (ExtractionOptions::table_layer_m):
 // the table top fitted to the density, and table-only columns put on it.
 #include <cmath>
-#include <utility>
 #include <vector>
 
 #include "extraction/stages.h"
@@ -16,64 +15,44 @@ int64_t flattenTable(DenseGrid& field, const DenseGrid& density, const TablePlan
   const GridSpec& g = field.spec();
   const int nx = g.dims.x(), ny = g.dims.y(), nz = g.dims.z();
   const double vz = g.voxel_size_m.z();
-  auto heights = [&](int i, int j) {
-    const Eigen::Vector3d p = g.point(i, j, 0);
-    const double zp = plane.z(p.x(), p.y());
-    return std::pair{zp, int(std::floor((zp - g.origin_m.z()) / vz))};  // highest voxel under
+  // The highest voxel under the plane, and the first one over the layer.
+  const auto below = [&](double zp) { return int(std::floor((zp - g.origin_m.z()) / vz)); };
+  const auto top = [&](double zp) {
+    return int(std::floor((zp + layer_m - g.origin_m.z()) / vz)) + 1;
   };
-  // Which columns hold only the table and haze.
-  std::vector<uint8_t> table_only(size_t(nx) * ny, 0);
+  // 1 where a column holds more than the table and haze (an object, or no room for the layer).
+  std::vector<float> held(size_t(nx) * ny, 1.f);
   sumOverColumns(g, plane, [&](int i, int j, double zp) -> int64_t {
     const Eigen::Vector3d column = g.point(i, j, 0);
     const double skin = std::max(zp, ridge.z(column.x(), column.y())) + kTableSkin;
-    const int below = heights(i, j).second;
-    const int top = int(std::floor((zp + layer_m - g.origin_m.z()) / vz)) + 1;
-    if (below < 0 || below + 1 >= nz) return 0;
+    const int kb = below(zp), kt = top(zp);
+    if (kb < 0 || kb + 1 >= nz) return 0;
     // Under the plane is the table, in every column (objects stand on it): weak density
     // there, seen through an object's weak lower walls, must not leave a pocket under it.
-    for (int k = 0; k <= below; ++k) {
+    for (int k = 0; k <= kb; ++k) {
       float& f = field.at(i, j, k);
       f = std::min({f, float((g.point(i, j, k).z() - zp) / vz), -1e-3f});
     }
-    if (top >= nz || field.at(i, j, top) < 0) return 0;
+    if (kt >= nz || field.at(i, j, kt) < 0) return 0;
     bool weak = true;
-    for (int k = below + 1; k < nz && weak; ++k)
+    for (int k = kb + 1; k < nz && weak; ++k)
       weak = g.point(i, j, k).z() < skin || density.at(i, j, k) < peak_density;
-    table_only[size_t(i) * ny + j] = weak;
+    held[size_t(i) * ny + j] = weak ? 0.f : 1.f;
     return 0;
   });
-  // With a clearance, only the columns with none but table-only columns that near (a square
-  // of columns, as two passes of a running minimum).
-  const int rx = int(std::ceil(clearance_m / g.voxel_size_m.x() - 1e-9)),
-            ry = int(std::ceil(clearance_m / g.voxel_size_m.y() - 1e-9));
-  if (rx > 0 || ry > 0) {
-    // out(i, j): whether every column of `in` within r along one axis is table-only.
-    const auto pass = [&](const std::vector<uint8_t>& in, std::vector<uint8_t>& out, int r,
-                          bool along_x) {
-      const int n = along_x ? nx : ny;
-      for (int i = 0; i < nx; ++i)
-        for (int j = 0; j < ny; ++j) {
-          const int c = along_x ? i : j;
-          uint8_t all = 1;
-          for (int a = std::max(0, c - r); a <= std::min(n - 1, c + r) && all; ++a)
-            all = in[along_x ? size_t(a) * ny + j : size_t(i) * ny + a];
-          out[size_t(i) * ny + j] = all;
-        }
-    };
-    std::vector<uint8_t> across(table_only.size());
-    pass(table_only, across, rx, true);
-    pass(across, table_only, ry, false);
-  }
+  // With a clearance, a column is flattened only when no column that near is held (the
+  // columns' square maximum; the grid's voxels are cubes).
+  const int r = int(std::ceil(clearance_m / g.voxel_size_m.x() - 1e-9));
+  if (r > 0) held = cubeMaximum(held, Eigen::Vector3i(nx, ny, 1), r);
   return sumOverColumns(g, plane, [&](int i, int j, double zp) -> int64_t {
-    if (!table_only[size_t(i) * ny + j]) return 0;
-    const int below = heights(i, j).second;
-    const int top = int(std::floor((zp + layer_m - g.origin_m.z()) / vz)) + 1;
+    if (held[size_t(i) * ny + j] > 0) return 0;
+    const int kb = below(zp), kt = top(zp);
     // Linear in the height about the plane: marching cubes then crosses exactly at zp.
-    field.at(i, j, below) = std::min(float((g.point(i, j, below).z() - zp) / vz), -1e-3f);
-    for (int k = below + 1; k < top; ++k) {
+    field.at(i, j, kb) = std::min(float((g.point(i, j, kb).z() - zp) / vz), -1e-3f);
+    for (int k = kb + 1; k < kt; ++k) {
       const float s = std::max(float((g.point(i, j, k).z() - zp) / vz), 1e-3f);
       float& f = field.at(i, j, k);
-      f = k == below + 1 ? s : std::max(f, s);
+      f = k == kb + 1 ? s : std::max(f, s);
     }
     return 1;
   });
