@@ -16,6 +16,7 @@
 #include "ngpmpc/common/progress.h"
 #include "ngpmpc/common/transforms_json.h"
 #include "ngpmpc/recon/extraction.h"
+#include "ngpmpc/recon/reconstruct.h"
 #include "ngpmpc/recon/saved_field.h"
 #include "ngpmpc/sim/ground_truth.h"
 #include "ngpmpc/sim/metrics.h"
@@ -41,11 +42,12 @@ constexpr Variant kVariants[] = {
     {"no_roof_fill", "roof_fill_density=0"},
     {"no_surface_offset", "surface_offset_m=0"},
     {"no_visibility", "unobserved=free"},
+    {"no_workspace_floor", "workspace_floor=false"},
 };
 const char* const kMetrics[] = {"collision_pct", "misclassification_pct", "mean_l1_cm",
                                 "max_l1_cm"};
 
-void apply(recon::ExtractionOptions* o, const std::string& settings) {
+void applySettings(recon::ExtractionOptions* o, const std::string& settings) {
   std::stringstream ss(settings);
   std::string item;
   while (std::getline(ss, item, ';')) {
@@ -63,7 +65,7 @@ Runner addAblateCommand(CLI::App& app) {
       "each extraction stage switched off in turn, re-scored (Table I) from the fields an "
       "eval-suite folder saved; writes ablation.json and ablation.md");
   struct Args {
-    std::string suite, seeds = "1-30", variants;
+    std::string suite, seeds = "1-30", variants, base;
     std::vector<std::string> extra;
   };
   auto a = std::make_shared<Args>();
@@ -72,7 +74,11 @@ Runner addAblateCommand(CLI::App& app) {
       ->capture_default_str();
   cmd->add_option("--variants", a->variants,
                   "comma-separated subset of defaults, no_floater_carving, no_specks, no_haze, "
-                  "no_table_plane, no_roof_fill, no_surface_offset, no_visibility (default: all)");
+                  "no_table_plane, no_roof_fill, no_surface_offset, no_visibility, "
+                  "no_workspace_floor (default: all)");
+  cmd->add_option("--base", a->base,
+                  "settings applied to every variant over each reconstruction's own, as "
+                  "parameter=value;... (for example the current defaults on an older suite)");
   cmd->add_option("--variant", a->extra,
                   "one more variant, NAME=SETTINGS with SETTINGS as parameter=value;... (for "
                   "example floor=workspace_floor=true); repeatable");
@@ -87,7 +93,7 @@ Runner addAblateCommand(CLI::App& app) {
       t[eq] = '\0';
       own.push_back({t.c_str(), t.c_str() + eq + 1});
       recon::ExtractionOptions check;
-      apply(&check, own.back().settings);  // a bad setting fails before any work
+      applySettings(&check, own.back().settings);  // a bad setting fails before any work
     }
     std::vector<const Variant*> variants;
     for (const Variant& v : kVariants)
@@ -97,9 +103,13 @@ Runner addAblateCommand(CLI::App& app) {
     for (const Variant& v : own) variants.push_back(&v);
     for (const Variant* v : variants) {
       recon::ExtractionOptions check;
-      apply(&check, v->settings);  // every variant's settings are valid before any work
+      applySettings(&check, v->settings);  // every variant's settings are valid before any work
     }
     if (variants.empty()) throw std::runtime_error("--variants: no known variant named");
+    {
+      recon::ExtractionOptions check;
+      applySettings(&check, a->base);  // so is the base
+    }
     const fs::path root = a->suite;
     json rows = json::array();
     for (uint32_t seed : sim::parseSeedList(a->seeds)) {
@@ -122,9 +132,10 @@ Runner addAblateCommand(CLI::App& app) {
       for (const auto& [key, value] : report["extraction"].items())
         setParameter(recon::extractionParameters(), base, key,
                      value.is_string() ? value.get<std::string>() : value.dump());
+      applySettings(&base, a->base);
       for (const Variant* v : variants) {
         recon::ExtractionOptions o = base;
-        apply(&o, v->settings);
+        applySettings(&o, v->settings);
         std::printf("[seed-%u] %s\n", seed, v->name);
         const recon::ExtractionResult r =
             recon::extractFromDensity(density, scan.intrinsics, poses, esdf_spec, workspace, o);
@@ -135,6 +146,7 @@ Runner addAblateCommand(CLI::App& app) {
         std::vector<sim::PartErrors> parts = sim::errorsByPart(truth, gt, r.esdf);
         parts.resize(std::min<size_t>(parts.size(), 5));
         row["by_part"] = sim::toJson(parts);
+        row["extraction_stages"] = recon::stagesToJson(r.stages);
         row["seed"] = seed;
         row["variant"] = v->name;
         rows.push_back(row);
@@ -183,6 +195,7 @@ Runner addAblateCommand(CLI::App& app) {
     const json out = {{"format", "ngpmpc-ablation/1"},
                       {"suite", a->suite},
                       {"seeds", a->seeds},
+                      {"base", a->base},
                       {"rows", rows},
                       {"means", means}};
     std::ofstream(root / "ablation.json") << out.dump(2) << "\n";

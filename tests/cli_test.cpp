@@ -196,6 +196,33 @@ TEST(Cli, EvalSuiteRunsResumesAndRedoesChangedSteps) {
   ASSERT_TRUE(t1["by_part"].is_array());
   EXPECT_FALSE(t1["by_part"].empty());
   EXPECT_TRUE(ablation["rows"][0]["by_part"].is_array());
+  // And what each extraction stage changed, as report.json has it.
+  ASSERT_TRUE(ablation["rows"][0]["extraction_stages"].is_array());
+  ASSERT_FALSE(ablation["rows"][0]["extraction_stages"].empty());
+  EXPECT_EQ(ablation["rows"][0]["extraction_stages"][0]["name"], "floaters");
+  EXPECT_TRUE(ablation["rows"][0]["extraction_stages"][0].contains("voxels_made_solid"));
+  // The same stages, with the same counts, as the reconstruction's own report (its field).
+  const nlohmann::json stages =
+      readJson(dir / "seed-3" / "recon" / "report.json")["extraction_stages"];
+  ASSERT_EQ(stages.size(), ablation["rows"][0]["extraction_stages"].size());
+  for (size_t i = 0; i < stages.size(); ++i)
+    for (const char* k : {"name", "voxels_freed", "voxels_made_solid"})
+      EXPECT_EQ(stages[i][k], ablation["rows"][0]["extraction_stages"][i][k]) << i << " " << k;
+
+  // --base applies its settings under every variant: the defaults over a base that leaves
+  // unobserved space free score as the no_visibility variant did above.
+  r = run("ablate --suite " + dir.string() +
+          " --seeds 3 --variants defaults --base unobserved=free");
+  ASSERT_EQ(r.status, 0) << r.output;
+  const nlohmann::json based = readJson(dir / "ablation.json");
+  EXPECT_EQ(based["base"], "unobserved=free");
+  ASSERT_EQ(based["rows"].size(), 1u);
+  // (The same options give the same field: equal values, or both null where not finite.)
+  for (const char* k : {"collision_pct", "misclassification_pct", "mean_l1_cm", "max_l1_cm"})
+    EXPECT_EQ(based["rows"][0][k].dump(), ablation["rows"][1][k].dump()) << k;
+  r = run("ablate --suite " + dir.string() + " --seeds 3 --variants defaults --base bogus=1");
+  EXPECT_EQ(r.status, 1);
+  EXPECT_NE(r.output.find("bogus"), std::string::npos) << r.output;
 
   r = run("eval-suite --seeds 3-1 --out " + dir.string());
   EXPECT_EQ(r.status, 1);

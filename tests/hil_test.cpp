@@ -341,8 +341,11 @@ TEST_F(Hil, BridgeKilledClientDetectsWithin50msAndStopsCommanding) {
       ms, due_ms, late_ms);
   EXPECT_GT(ms, 0);
   // The logic: stale 50 ms after the last state, which came before the kill (or within the
-  // moment the signal takes to land: 1 ms allowed for it).
-  EXPECT_LE(due_ms, 50.0 + 1.0);
+  // moment the signal takes to land: 1 ms allowed for it). Under the sanitizers the robot's
+  // receive thread can take a frame already on the bus several ms after the kill (54.3 ms seen
+  // once in CI), so there the state's arrival is bounded as loosely as the wake-up below.
+  const double arrival_ms = kTimingChecks ? 1.0 : 10.0;
+  EXPECT_LE(due_ms, 50.0 + arrival_ms);
   // The wake-up: scheduling on this shared machine, bounded loosely.
   EXPECT_GE(late_ms, 0.0);
   EXPECT_LE(late_ms, 10.0);

@@ -258,6 +258,28 @@ std::vector<std::string> applyGridBudget(ReconstructOptions& o,
   return said;
 }
 
+nlohmann::json stagesToJson(const std::vector<StageReport>& stages) {
+  nlohmann::json out = nlohmann::json::array();
+  for (const StageReport& st : stages)
+    out.push_back({{"name", st.name},
+                   {"seconds", st.seconds},
+                   {"voxels_freed", st.freed},
+                   {"voxels_made_solid", st.made_solid}});
+  return out;
+}
+
+std::string stagesLine(const std::vector<StageReport>& stages) {
+  std::string line = "extraction stages:";
+  for (const StageReport& st : stages) {
+    char part[160];
+    std::snprintf(part, sizeof part, "%s %s -%lld +%lld (%.1f s)", line.back() == ':' ? "" : ",",
+                  st.name.c_str(), static_cast<long long>(st.freed),
+                  static_cast<long long>(st.made_solid), st.seconds);
+    line += part;
+  }
+  return line;
+}
+
 nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
                            const ReconstructOptions& options, const std::filesystem::path& out_dir,
                            const StepCallback& on_step, const StageCallback& on_stage) {
@@ -542,21 +564,8 @@ nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
                            {"flattened_onto", geo.table_from_floor ? "workspace floor" : "fit"}};
   {
     // What each stage of the chain changed, and its time (also on stderr).
-    nlohmann::json stages = nlohmann::json::array();
-    std::string line = "extraction stages:";
-    for (const StageReport& st : geo.stages) {
-      stages.push_back({{"name", st.name},
-                        {"seconds", st.seconds},
-                        {"voxels_freed", st.freed},
-                        {"voxels_made_solid", st.made_solid}});
-      char part[160];
-      std::snprintf(part, sizeof part, "%s %s -%lld +%lld (%.1f s)", line.back() == ':' ? "" : ",",
-                    st.name.c_str(), static_cast<long long>(st.freed),
-                    static_cast<long long>(st.made_solid), st.seconds);
-      line += part;
-    }
-    std::fprintf(stderr, "%s\n", line.c_str());
-    report["extraction_stages"] = stages;
+    std::fprintf(stderr, "%s\n", stagesLine(geo.stages).c_str());
+    report["extraction_stages"] = stagesToJson(geo.stages);
   }
   report["roof_fill_share"] =
       geo.density_voxels ? double(geo.roof_voxels) / double(geo.density_voxels) : 0.0;

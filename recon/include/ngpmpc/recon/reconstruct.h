@@ -91,6 +91,11 @@ using StepCallback = std::function<bool(const TrainingStats&)>;
 /// "writing"); it may throw to abandon the reconstruction there (a server's cancel).
 using StageCallback = std::function<void(const char* stage)>;
 
+/// The extraction's stages as report.json's `extraction_stages` (name, seconds, voxels_freed,
+/// voxels_made_solid, in the order they ran), and the one-line summary of them for a log.
+nlohmann::json stagesToJson(const std::vector<StageReport>& stages);
+std::string stagesLine(const std::vector<StageReport>& stages);
+
 /// Runs the whole chain and writes the outputs into out_dir; returns the report.
 nlohmann::json reconstruct(const std::filesystem::path& transforms_json,
                            const ReconstructOptions& options, const std::filesystem::path& out_dir,
