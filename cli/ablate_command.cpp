@@ -57,6 +57,19 @@ void applySettings(recon::ExtractionOptions* o, const std::string& settings) {
   }
 }
 
+// A density field from the ground truth on `spec`: sigma = threshold * exp(-4 d / voxel), d the
+// signed distance, so that the extraction's log field log(threshold / sigma) is 4 d / voxel,
+// linear through the surface (marching cubes puts it on the true one) and clamped two voxels
+// away, as a trained field's.
+DenseGrid truthDensity(const sim::GroundTruth& truth, const GridSpec& spec,
+                       const recon::ExtractionOptions& o) {
+  const double voxel = spec.voxel_size_m.minCoeff();
+  DenseGrid sd = truth.evaluate(spec);
+  for (float& v : sd.values())
+    v = float(o.density_threshold * std::exp(std::clamp(-4.0 * double(v) / voxel, -30.0, 30.0)));
+  return sd;
+}
+
 }  // namespace
 
 Runner addAblateCommand(CLI::App& app) {
@@ -65,7 +78,7 @@ Runner addAblateCommand(CLI::App& app) {
       "each extraction stage switched off in turn, re-scored (Table I) from the fields an "
       "eval-suite folder saved; writes ablation.json and ablation.md");
   struct Args {
-    std::string suite, seeds = "1-30", variants, base;
+    std::string suite, seeds = "1-30", variants, base, density = "trained";
     std::vector<std::string> extra;
   };
   auto a = std::make_shared<Args>();
@@ -82,6 +95,12 @@ Runner addAblateCommand(CLI::App& app) {
   cmd->add_option("--variant", a->extra,
                   "one more variant, NAME=SETTINGS with SETTINGS as parameter=value;... (for "
                   "example floor=workspace_floor=true); repeatable");
+  cmd->add_option("--density", a->density,
+                  "trained (the saved field) | truth (a field made from the scene's ground truth "
+                  "on the same grid, the threshold density on its surfaces: what the extraction "
+                  "and the cameras' occlusion alone leave)")
+      ->check(CLI::IsMember({"trained", "truth"}))
+      ->capture_default_str();
   return [a] {
     // Variants of the command line: their names and settings live in `texts`.
     std::vector<std::string> texts = a->extra;
@@ -133,6 +152,7 @@ Runner addAblateCommand(CLI::App& app) {
         setParameter(recon::extractionParameters(), base, key,
                      value.is_string() ? value.get<std::string>() : value.dump());
       applySettings(&base, a->base);
+      if (a->density == "truth") density = truthDensity(truth, density.spec(), base);
       for (const Variant* v : variants) {
         recon::ExtractionOptions o = base;
         applySettings(&o, v->settings);
@@ -196,6 +216,7 @@ Runner addAblateCommand(CLI::App& app) {
                       {"suite", a->suite},
                       {"seeds", a->seeds},
                       {"base", a->base},
+                      {"density", a->density},
                       {"rows", rows},
                       {"means", means}};
     std::ofstream(root / "ablation.json") << out.dump(2) << "\n";

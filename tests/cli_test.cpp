@@ -220,6 +220,19 @@ TEST(Cli, EvalSuiteRunsResumesAndRedoesChangedSteps) {
   // (The same options give the same field: equal values, or both null where not finite.)
   for (const char* k : {"collision_pct", "misclassification_pct", "mean_l1_cm", "max_l1_cm"})
     EXPECT_EQ(based["rows"][0][k].dump(), ablation["rows"][1][k].dump()) << k;
+  // A field made from the ground truth instead of the 40-step one (which holds almost nothing
+  // yet): the chain's own floor, far under the trained field's error.
+  r = run("ablate --suite " + dir.string() + " --seeds 3 --variants defaults --density truth");
+  ASSERT_EQ(r.status, 0) << r.output;
+  const nlohmann::json truth = readJson(dir / "ablation.json");
+  EXPECT_EQ(truth["density"], "truth");
+  EXPECT_LT(truth["rows"][0]["collision_pct"].get<double>(),
+            0.5 * ablation["rows"][0]["collision_pct"].get<double>());
+  EXPECT_LT(truth["rows"][0]["misclassification_pct"].get<double>(),
+            ablation["rows"][0]["misclassification_pct"].get<double>());
+  r = run("ablate --suite " + dir.string() + " --seeds 3 --density perfect");
+  EXPECT_NE(r.status, 0);
+  EXPECT_NE(r.output.find("--density"), std::string::npos) << r.output;
   r = run("ablate --suite " + dir.string() + " --seeds 3 --variants defaults --base bogus=1");
   EXPECT_EQ(r.status, 1);
   EXPECT_NE(r.output.find("bogus"), std::string::npos) << r.output;
