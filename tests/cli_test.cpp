@@ -325,7 +325,7 @@ TEST(Cli, ReconstructWritesMeshEsdfAndReport) {
   EXPECT_GT(double(rep["extraction"]["roof_fill_density"]), 0.0);
   EXPECT_TRUE(rep.contains("roof_fill_share"));
   // The default (ExtractionOptions::surface_offset_m) is reported.
-  EXPECT_DOUBLE_EQ(double(rep["extraction"]["surface_offset_m"]), 0.0005);
+  EXPECT_DOUBLE_EQ(double(rep["extraction"]["surface_offset_m"]), 0.0);
   for (const char* key : {"found", "z_m", "support", "rms_m", "columns_flattened"})
     EXPECT_TRUE(rep["table_plane"].contains(key)) << key;
   for (const char* f : {"mesh.ply", "esdf.vdb", "esdf.esdf", "held_out.png"})

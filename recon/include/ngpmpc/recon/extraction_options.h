@@ -97,10 +97,12 @@ struct ExtractionOptions {
   /// tuning set: docs/SCENE_GENERATOR.md, "Tuning record".
   bool workspace_floor = true;
   /// The ESDF's zero level lies this far inside the mesh (m; the ESDF is the signed distance to
-  /// the mesh plus this), against the density surface's outward bias. Negative values grow the
-  /// obstacles (a safety margin). The mesh itself is not moved. 0.5 mm on the generator's
-  /// tuning seeds 1-2 (docs/SCENE_GENERATOR.md): 1 mm missed 4.3 % of the obstacles' inside.
-  double surface_offset_m = 0.0005;
+  /// the mesh plus this), for a density surface biased outward. Negative values grow the
+  /// obstacles (a safety margin). The mesh itself is not moved. 0 on the generator's tuning
+  /// seeds 1-8 (docs/SCENE_GENERATOR.md, "Tuning record"): 0.5 mm left 1.33 points more
+  /// collision for 0.09 less misclassification and the same mean L1, and on a field made from
+  /// the ground truth it alone left 4.3 % of the obstacles' inside free.
+  double surface_offset_m = 0;
   bool unobserved_free = false;  ///< space no camera saw is occupied unless this is set
   /// `reconstruct` turns kOn into kIfFound for data not known to stand on a table (a workspace
   /// found automatically, or data with no metric scale).
