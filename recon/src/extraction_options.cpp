@@ -84,8 +84,8 @@ const std::array<P, 24> kParameters = {{
      "space below the workspace's bottom face is solid (the workspace stands on the table)",
      &O::workspace_floor},
     {"surface_offset_m", "--surface-offset", "m", -0.01, 0.005,
-     "the ESDF's zero level lies this far inside the mesh: the density surface's measured "
-     "outward bias; negative grows the obstacles",
+     "the ESDF's zero level lies this far inside the mesh (for a density surface biased "
+     "outward); negative grows the obstacles",
      &O::surface_offset_m},
     {"unobserved", "--unobserved", "", 0, 0, "space no camera saw: occupied | free",
      ChoiceMember<O>{[](const O& o) { return o.unobserved_free ? 1 : 0; },
