@@ -100,8 +100,8 @@ struct ExtractionOptions {
   /// the mesh plus this), for a density surface biased outward. Negative values grow the
   /// obstacles (a safety margin). The mesh itself is not moved. 0 on the generator's tuning
   /// seeds 1-8 (docs/SCENE_GENERATOR.md, "Tuning record"): 0.5 mm left 1.33 points more
-  /// collision for 0.09 less misclassification and the same mean L1, and on a field made from
-  /// the ground truth it alone left 4.3 % of the obstacles' inside free.
+  /// collision for 0.09 less misclassification and the same mean L1, and on fields made from
+  /// the ground truth it alone left 4.0 points of collision.
   double surface_offset_m = 0;
   bool unobserved_free = false;  ///< space no camera saw is occupied unless this is set
   /// `reconstruct` turns kOn into kIfFound for data not known to stand on a table (a workspace
